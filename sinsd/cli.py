@@ -6,6 +6,7 @@ import argparse
 import sys
 import time
 from collections.abc import Sequence
+from pathlib import Path
 
 from sinsd import __version__
 
@@ -23,45 +24,61 @@ def _open_out(path: str | None):
         raise CliError(f"{path}: cannot write: {exc.strerror}") from None
 
 
+class _ReplaySink:
+    """Pose rows for ``replay``, and the attitudes a truth report needs."""
+
+    def __init__(self, writer, keep: bool) -> None:
+        self.writer = writer
+        self.poses: list[tuple[int, int, float, float, float, float]] | None = [] if keep else None
+        self.n = 0
+
+    def imu(self, s) -> None:
+        pass
+
+    def mag(self, s) -> None:
+        pass
+
+    def solution(self, sol, s) -> None:
+        self.writer.write(sol)
+        self.n += 1
+        if self.poses is not None:
+            q = sol.q_nb
+            self.poses.append((sol.t_ns, int(sol.flags), q[0], q[1], q[2], q[3]))
+
+
 def cmd_replay(args: argparse.Namespace) -> int:
     from sinsd import config
     from sinsd.nav.navigator import Navigator
-    from sinsd.recording import PoseCsvWriter, read_sensor_csv
+    from sinsd.pipeline import Pipeline
+    from sinsd.recording import PoseCsvWriter, read_sensor_samples
 
     cfg = config.load(args.config)
     if args.calibration:
-        cfg = config.override(cfg, "magnetometer.calibration", args.calibration)
-    nav = Navigator(config.navigator_params(cfg))
+        cfg = config.override(cfg, "magnetometer.calibration", args.calibration, Path.cwd())
+    nav = Navigator(cfg.navigation)
     truth = _load_truth(args.truth) if args.truth else None
     out, close = _open_out(args.out)
-    n_rows = n_poses = 0
-    poses: list[tuple[int, int, float, float, float, float]] = []
     t0 = time.perf_counter()
     try:
-        writer = PoseCsvWriter(out)
-        for row in read_sensor_csv(args.input):
-            n_rows += 1
-            if row.mag_s_uT is not None:
-                nav.push_mag(row.t_ns, row.mag_s_uT)
-            if row.omega_s_rad_s is not None:
-                sol = nav.step_imu(row.t_ns, row.omega_s_rad_s, row.f_s_m_s2)
-                if sol is not None:
-                    writer.write(sol)
-                    n_poses += 1
-                    if truth is not None:
-                        q = sol.q_nb
-                        poses.append((sol.t_ns, int(sol.flags), q[0], q[1], q[2], q[3]))
+        sink = _ReplaySink(PoseCsvWriter(out), keep=truth is not None)
+        pipeline = Pipeline(nav, sink)
+        pipeline.feed(read_sensor_samples(args.input))
     finally:
         if close:
             out.close()
-    c = nav.counters
+    c, pc = nav.counters, pipeline.counters
     elapsed = time.perf_counter() - t0
+    gaps = "".join(
+        f"\nreplay: time gap of {g.length_s:.3f} s before t = {g.t_ns / 1e9:.3f} s"
+        for g in pipeline.gaps[:20]
+    )
     print(
-        f"replay: {n_rows} rows, {n_poses} poses in {elapsed:.2f} s "
-        f"({n_poses / max(elapsed, 1e-9):.0f} poses/s); aligned={nav.aligned}; "
+        f"replay: {pc.imu_in} IMU and {pc.mag_in} field samples, {sink.n} poses in "
+        f"{elapsed:.2f} s ({sink.n / max(elapsed, 1e-9):.0f} poses/s); aligned={nav.aligned}; "
         f"acc rejected {c.acc_rejected}, mag applied {c.mag_applied}, "
-        f"rejected {c.mag_rejected}, stale {c.mag_stale}; "
-        f"IMU out of order {c.imu_out_of_order}, time gaps {c.time_gaps}",
+        f"rejected {c.mag_rejected}, stale {c.mag_stale}; duplicate or out-of-order "
+        f"samples {pc.imu_duplicate + pc.imu_out_of_order} IMU, "
+        f"{pc.mag_duplicate + pc.mag_out_of_order} field; time gaps {pc.time_gaps}" + gaps,
         file=sys.stderr,
     )
     if not nav.aligned:
@@ -71,7 +88,7 @@ def cmd_replay(args: argparse.Namespace) -> int:
             file=sys.stderr,
         )
     if truth is not None:
-        print(_truth_report(poses, truth), file=sys.stderr)
+        print(_truth_report(sink.poses, truth), file=sys.stderr)
     return 0
 
 
@@ -157,7 +174,7 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
 
 
 def cmd_simulate(args: argparse.Namespace) -> int:
-    from sinsd.acquire import simulate_to_csv
+    from sinsd.daemon.simulate import simulate_to_csv
     from sinsd.sim.trajectory import SCENARIOS
 
     if args.scenario not in SCENARIOS:
@@ -186,7 +203,6 @@ def cmd_simulate(args: argparse.Namespace) -> int:
             out.close()
         if close_truth and truth is not None:
             truth.close()
-    s = summary.stats
     mag = (
         f"{summary.mag_rows} mag samples ({summary.mag_rate_hz:.0f} Hz)"
         if summary.mag_rate_hz is not None
@@ -194,8 +210,9 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     )
     print(
         f"simulate: {args.scenario} {summary.sim_s:.1f} s: {summary.imu_rows} IMU samples "
-        f"({summary.imu_rate_hz:g} Hz), {mag}, {summary.rows} rows; missed {s.imu_missed}, "
-        f"corrupt {s.imu_corrupt}, lost edges {s.imu_lost_edges}; "
+        f"({summary.imu_rate_hz:g} Hz), {mag}, {summary.rows} rows; missed "
+        f"{summary.imu_missed}, corrupt {summary.imu_corrupt}, lost edges "
+        f"{summary.imu_lost_edges}; "
         f"{summary.elapsed_s:.2f} s elapsed "
         f"({summary.sim_s / max(summary.elapsed_s, 1e-9):.0f}x real time)",
         file=sys.stderr,
@@ -230,7 +247,7 @@ def _client_target(args: argparse.Namespace) -> tuple[str | None, tuple[str, ...
         from sinsd import config
 
         cfg = config.load(args.config)
-        prefix = prefix or cfg["zenoh"]["prefix"] or None
+        prefix = prefix or cfg.zenoh.prefix or None
         connect = connect or config.client_endpoints(cfg)
     return prefix, connect
 
@@ -311,36 +328,35 @@ def cmd_status(args: argparse.Namespace) -> int:
         )
         return 1
     if args.json:
-        print(json.dumps(st, indent=2))
+        print(json.dumps(st.to_dict(), indent=2))
         return 0
-    r, imu, lat = st["rates_hz"], st["imu"], st["latency_us"]
-    mag = st.get("mag")
+    r, imu, lat, mag, g = st.rates_hz, st.imu, st.latency_us, st.mag, st.gating
 
     def num(v: float | None, fmt: str = ".0f") -> str:
         return "-" if v is None else format(v, fmt)
 
     lines = [
-        f"{st['prefix']}: {st['state']}, up {st['uptime_s']:.0f} s, {st['sensors']}",
-        f"  rates      imu {r['imu']:.1f} Hz (nominal {r['imu_nominal']:g}), mag "
-        f"{r['mag']:.1f} Hz, pose {r['pose']:.1f} Hz",
-        f"  imu        {imu['samples']} samples, {imu['missed']} missed, {imu['corrupt']} "
-        f"corrupt, {imu['lost_edges']} lost edges, {imu['bus_errors']} bus errors, "
-        f"{imu['duplicate'] + imu['out_of_order']} out of order",
+        f"{st.prefix}: {st.state}, up {st.uptime_s:.0f} s, {st.sensors}",
+        f"  rates      imu {r.imu:.1f} Hz (nominal {r.imu_nominal:g}), mag "
+        f"{r.mag:.1f} Hz, pose {r.pose:.1f} Hz",
+        f"  imu        {imu.samples} samples, {imu.missed} missed, {imu.corrupt} "
+        f"corrupt, {imu.lost_edges} lost edges, {imu.bus_errors} bus errors, "
+        f"{imu.duplicate + imu.out_of_order} out of order, {imu.time_gaps} time gaps",
     ]
     if mag is not None:
         lines.append(
-            f"  mag        {mag['samples']} samples ({mag['mode']}), {mag['late']} late, "
-            f"{mag['duplicate'] + mag['out_of_order']} out of order, {mag['bus_errors']} bus "
-            f"errors, time ±{num(mag['t_sigma_us_mean'])} µs (max {num(mag['t_sigma_us_max'])})"
+            f"  mag        {mag.samples} samples ({mag.mode}), "
+            f"{mag.duplicate + mag.out_of_order} out of order, {mag.bus_errors} bus "
+            f"errors, time ±{num(mag.t_sigma_us_mean)} µs (max {num(mag.t_sigma_us_max)})"
         )
-    g = st["gating"]
     lines += [
-        f"  gating     acc rejected {num(g['acc_rejected'], '.1%')}, mag applied "
-        f"{num(g['mag_applied'], '.1%')}, rejected {num(g['mag_rejected'], '.1%')}",
-        f"  latency    p50 {num(lat['p50'])} µs, p99 {num(lat['p99'])} µs, max "
-        f"{num(lat['max'])} µs (edge to publication)",
-        f"  flags      {_flag_names(st['flags'])}",
-        f"  calibration {st['calibration']['source']}",
+        f"  gating     acc rejected {num(g.acc_rejected, '.1%')}, mag applied "
+        f"{num(g.mag_applied, '.1%')}, rejected {num(g.mag_rejected, '.1%')}, stale "
+        f"{num(g.mag_stale, '.1%')}",
+        f"  latency    p50 {num(lat.p50)} µs, p99 {num(lat.p99)} µs, max "
+        f"{num(lat.max)} µs (edge to publication)",
+        f"  flags      {_flag_names(st.flags)}",
+        f"  calibration {st.calibration.source}",
     ]
     print("\n".join(lines))
     return 0

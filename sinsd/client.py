@@ -37,6 +37,7 @@ from sinsd.transport.session import (
     get_json,
     open_session,
 )
+from sinsd.transport.status import Status
 from sinsd.transport.wire import (
     ImuMessage,
     MagMessage,
@@ -53,6 +54,7 @@ __all__ = [
     "ImuMessage",
     "MagMessage",
     "PoseMessage",
+    "Status",
     "Subscription",
     "WireError",
     "decode_imu",
@@ -260,9 +262,9 @@ def query_status(
     prefix: str | None = None,
     connect: str | Sequence[str] | None = None,
     timeout_s: float = 2.0,
-) -> dict[str, Any] | None:
-    """The daemon's current status document, or None when no daemon answered."""
+) -> Status | None:
+    """The daemon's current status, or None when no daemon answered."""
     for ok, value in query("status", prefix=prefix, connect=connect, timeout_s=timeout_s):
         if ok and isinstance(value, dict):
-            return value
+            return Status.from_dict(value)
     return None

@@ -1,438 +1,408 @@
-"""sinsd.toml → validated, frozen configuration.
+"""sinsd.toml → a validated tree of frozen dataclasses.
 
-Every key is declared once in ``SCHEMA`` with its type, default, unit and
-meaning. Unknown keys, wrong types and out-of-range values are ``ConfigError``s
-naming the key path (``attitude.obs_tilt_sigma_deg``). Degrees exist only here:
-keys ending ``_deg`` or ``_deg_s`` are converted to radians once, on the way to
-the navigator parameters.
+Every parameter is declared once, on its dataclass, with :func:`sinsd.params.param`
+(unit, bounds, meaning): the navigator's in ``nav/``, the daemon's here
+(``HardwareConfig``, ``ZenohConfig``, ``DaemonConfig``, ``SimConfig``). ``SECTIONS``
+says which dataclass fields make up each TOML section; a key is its field's name
+(behind a section prefix for nested parts), an angle's key says ``_deg`` where the
+field says ``_rad`` and is given in degrees. The schema, the validation messages and the
+documented example ``systemd/sinsd.toml`` (:func:`example_toml`) all come from those
+declarations. Unknown keys, wrong types and out-of-range values are ``ConfigError``s
+naming the file and key path (``attitude.obs_tilt_sigma_deg``).
+
+:func:`load` returns a :class:`Config`: ``navigation`` (the navigator's parameters,
+calibration applied), ``hardware``, ``zenoh``, ``daemon``, ``sim``, radians inside.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import difflib
 import json
 import math
-import os
 import re
+import sys
+import textwrap
 import tomllib
-from collections.abc import Callable, Mapping
-from dataclasses import dataclass
+from collections.abc import Mapping
+from dataclasses import dataclass, field
 from pathlib import Path
 from types import MappingProxyType
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 
-from sinsd.conventions import NAV_FRAMES
-from sinsd.nav import mounting
+from sinsd.conventions import DEFAULT_ENDPOINT
 from sinsd.nav.attitude_ekf import ArticleEkfParams
-from sinsd.nav.dead_reckoning import DR_PROFILES, DeadReckoningParams, dead_reckoning_profile
+from sinsd.nav.dead_reckoning import DR_PROFILES, PROFILE_KEYS, DeadReckoningParams
 from sinsd.nav.drift import DriftParams
 from sinsd.nav.gating import GatingParams
 from sinsd.nav.magcal import MagCalibration
-from sinsd.nav.navigator import FILTERS, NavigatorParams
+from sinsd.nav.mounting import MountingError
+from sinsd.nav.navigator import NavigatorParams
 from sinsd.nav.stationary import StationaryParams
-from sinsd.nav.strapdown import INTEGRATIONS
+from sinsd.nav.strapdown import UncertaintyParams
 from sinsd.nav.wahba import WahbaParams
 from sinsd.nav.zupt import RulesParams
+from sinsd.params import ParamError, ParamSpec, check, param, specs, validate
 
 SIM_SCENARIOS = ("static", "chair", "tumble", "handheld")
 """As ``sinsd.sim.trajectory.SCENARIOS`` (checked by a test; config does not import sim)."""
+
+_DEG = math.pi / 180.0
 
 
 class ConfigError(ValueError):
     """A configuration problem; the message names the file and key path."""
 
 
+# -- the daemon's own parameters ------------------------------------------------------------
+
+
+class SpiDevice(NamedTuple):
+    """A spidev node ``/dev/spidev<bus>.<cs>``, parsed once at load."""
+
+    bus: int
+    cs: int
+
+    @property
+    def path(self) -> str:
+        return f"/dev/spidev{self.bus}.{self.cs}"
+
+    @classmethod
+    def parse(cls, value: object) -> SpiDevice:
+        m = re.fullmatch(r"/dev/spidev(\d+)\.(\d+)", value) if isinstance(value, str) else None
+        if m is None:
+            raise ValueError(f"expected /dev/spidev<bus>.<cs>, got {value!r}")
+        return cls(int(m.group(1)), int(m.group(2)))
+
+
+def _spidev(default: str, doc: str) -> Any:
+    return param(SpiDevice.parse(default), parse=SpiDevice.parse, show=lambda d: d.path, doc=doc)
+
+
 @dataclass(frozen=True, slots=True)
-class Key:
-    """One configuration key: its type, default and meaning."""
+class HardwareConfig:
+    """``[hardware]``: the SPI devices, data-ready lines and chip settings."""
 
-    kind: str
-    """``float``, ``pos_float`` (> 0), ``nonneg_float``, ``int``, ``bool``, ``str``,
-    ``choice``, ``path``, ``mounting``, ``optional_pos_float``, ``str_list`` or
-    ``int_list``."""
-    default: Any
-    doc: str
-    choices: tuple[str, ...] = ()
-    bounds: tuple[float, float] | None = None
-    """Inclusive range of a number (of each element of an ``int_list``)."""
+    imu_spi_device: SpiDevice = _spidev("/dev/spidev0.0", "ADIS16470 spidev node")
+    imu_spi_speed_hz: int = param(
+        1_000_000, unit="Hz", ge=100_000, le=2_000_000, doc="ADIS16470 SCLK (bursts at ≤ 1 MHz)"
+    )
+    imu_drdy_chip: str = param("/dev/gpiochip0", doc="GPIO chip of the ADIS16470 DR line")
+    imu_drdy_line: int = param(24, ge=0, le=1023, doc="line offset of the ADIS16470 DR pin")
+    imu_rate_hz: float = param(
+        200.0, unit="Hz", ge=1.0, le=2000.0, doc="IMU output rate: 2000/(DEC_RATE+1), nearest"
+    )
+    imu_filter_size: int = param(
+        0, ge=0, le=6, doc="ADIS16470 Bartlett filter B (FILT_CTRL): 2 × 2**B taps"
+    )
+    mag_enabled: bool = param(True, doc="read the RM3100 (false: IMU only)")
+    mag_spi_device: SpiDevice = _spidev("/dev/spidev0.1", "RM3100 spidev node")
+    mag_spi_speed_hz: int = param(1_000_000, unit="Hz", ge=10_000, le=1_000_000, doc="RM3100 SCLK")
+    mag_drdy_chip: str = param("/dev/gpiochip0", doc="GPIO chip of the RM3100 DRDY line (if wired)")
+    mag_drdy_line: int = param(
+        -1,
+        ge=-1,
+        le=1023,
+        doc="line offset of the RM3100 DRDY pin; -1: not wired, STATUS is polled over SPI",
+    )
+    mag_rate_hz: float = param(
+        100.0,
+        unit="Hz",
+        ge=0.075,
+        le=600.0,
+        doc="magnetometer rate, rounded up to a TMRC rate (100 gives 146)",
+    )
+    mag_cycle_count: int = param(
+        200, ge=30, le=400, doc="RM3100 cycle count (noise against conversion time)"
+    )
+    mag_poll_interval_s: float = param(
+        0.0005,
+        unit="s",
+        ge=5e-5,
+        le=0.1,
+        doc="STATUS polling period while a measurement is due (DRDY not wired)",
+    )
+
+    def __post_init__(self) -> None:
+        validate(self)
 
 
-def _k(
-    kind: str,
-    default: Any,
-    doc: str,
-    choices: tuple[str, ...] = (),
-    *,
-    bounds: tuple[float, float] | None = None,
-) -> Key:
-    return Key(kind, default, doc, choices, bounds)
+@dataclass(frozen=True, slots=True)
+class ZenohConfig:
+    """``[zenoh]``: the daemon's Zenoh session and key prefix."""
+
+    mode: str = param("peer", choices=("peer", "client"), doc="zenoh session mode")
+    listen: tuple[str, ...] = param((DEFAULT_ENDPOINT,), doc="endpoints the daemon listens on")
+    connect: tuple[str, ...] = param(
+        (), doc="endpoints to connect to (a zenoh router, e.g. tcp/10.0.0.1:7447)"
+    )
+    multicast_scouting: bool = param(False, doc="UDP multicast discovery (224.0.0.224:7446)")
+    prefix: str = param("", doc="key prefix; empty: sinsd/<hostname>")
+
+    def __post_init__(self) -> None:
+        validate(self)
 
 
-SCHEMA: Mapping[str, Mapping[str, Key]] = MappingProxyType(
+@dataclass(frozen=True, slots=True)
+class DaemonConfig:
+    """``[daemon]``: publication, health, persistence and real-time settings."""
+
+    publish_rate_hz: float = param(
+        0.0,
+        unit="Hz",
+        ge=0,
+        doc="pose rate: 0 publishes every IMU sample, otherwise every round(imu rate / this)-th",
+    )
+    publish_imu: bool = param(True, doc="publish scaled IMU samples on <prefix>/imu")
+    publish_mag: bool = param(True, doc="publish magnetometer samples on <prefix>/mag")
+    status_period_s: float = param(
+        1.0, unit="s", ge=0.05, le=3600.0, doc="status publication period"
+    )
+    imu_timeout_s: float = param(
+        5.0, unit="s", gt=0, doc="exit with an error after this long without an IMU sample"
+    )
+    state_directory: str = param(
+        "",
+        path=True,
+        doc="where a calibration or overrides set over zenoh persist; empty: "
+        "$STATE_DIRECTORY (systemd), else $XDG_STATE_HOME/sinsd or ~/.local/state/sinsd",
+    )
+    sched_priority: int = param(
+        0, ge=0, le=99, doc="SCHED_FIFO priority of the sampling thread; 0: SCHED_OTHER"
+    )
+    cpu_affinity: tuple[int, ...] = param(
+        (), ge=0, le=4095, doc="CPUs the sampling thread may run on; empty: any"
+    )
+    switch_interval_s: float = param(
+        0.001, unit="s", ge=1e-5, le=0.1, doc="GIL switch interval (sys.setswitchinterval)"
+    )
+
+    def __post_init__(self) -> None:
+        validate(self)
+
+
+@dataclass(frozen=True, slots=True)
+class SimConfig:
+    """``[sim]``: the simulated world of ``sinsd run --sim`` and its fault injection."""
+
+    scenario: str = param("chair", choices=SIM_SCENARIOS, doc="scenario of `sinsd run --sim`")
+    duration_s: float = param(
+        3600.0, unit="s", gt=0, doc="length of the scenario's motion; at rest after it"
+    )
+    seed: int = param(0, doc="scenario and sensor-error seed")
+    mag_drdy_line: bool = param(False, doc="simulate a wired RM3100 DRDY pin")
+    imu_dead: str = param(
+        "", choices=("", "zeros", "ones"), doc="fault: ADIS16470 MISO stuck at zeros or ones"
+    )
+    imu_prod_id: int = param(
+        -1, ge=-1, le=0xFFFF, doc="fault: PROD_ID the ADIS16470 answers; -1: its own"
+    )
+    mag_dead: str = param(
+        "", choices=("", "zeros", "ones"), doc="fault: RM3100 MISO stuck at zeros or ones"
+    )
+    mag_revid: int = param(-1, ge=-1, le=0xFF, doc="fault: REVID the RM3100 answers; -1: its own")
+    loop_stall_after_s: float = param(
+        0.0,
+        unit="s",
+        ge=0,
+        doc="test hook: stall the sampling loop this long after the start; 0: never",
+    )
+    loop_stall_s: float = param(0.0, unit="s", ge=0, doc="test hook: how long the stall lasts")
+
+    def __post_init__(self) -> None:
+        validate(self)
+
+
+@dataclass(frozen=True, slots=True)
+class Presets:
+    """Keys that choose other values rather than being navigator parameters."""
+
+    calibration: str = param(
+        "",
+        path=True,
+        doc="magcal.toml written by `sinsd calibrate`; relative to this file; empty: uncalibrated",
+    )
+    profile: str = param(
+        "generic",
+        choices=tuple(DR_PROFILES),
+        doc="presets the keys marked 'profile' that are left unset: generic (rest "
+        "detection, ZUPT, drift removal: any vehicle) or chair (the article's rules for a "
+        "pushed chair or a slow wheeled robot on a floor)",
+    )
+
+    def __post_init__(self) -> None:
+        validate(self)
+
+
+@dataclass(frozen=True, slots=True, eq=False)
+class Config:
+    """A validated configuration: every section's values, defaults filled in."""
+
+    navigation: NavigatorParams = field(default_factory=NavigatorParams)
+    """The navigator's parameters ([navigation] [attitude] [gating] [imu] [magnetometer]
+    [dead_reckoning]), the calibration file's hard and soft iron applied."""
+    hardware: HardwareConfig = field(default_factory=HardwareConfig)
+    zenoh: ZenohConfig = field(default_factory=ZenohConfig)
+    daemon: DaemonConfig = field(default_factory=DaemonConfig)
+    sim: SimConfig = field(default_factory=SimConfig)
+    presets: Presets = field(default_factory=Presets)
+    source: str = "<defaults>"
+    """Where it came from (file path or ``<defaults>``)."""
+    document: Mapping[str, Mapping[str, Any]] = field(default_factory=lambda: MappingProxyType({}))
+    """The keys given (validated, paths resolved), for overrides on top of them."""
+    base_dir: Path = field(default_factory=Path.cwd)
+    """Relative paths in the document are relative to this."""
+
+
+# -- sections: which fields make up each TOML section -------------------------------------------
+
+
+@dataclass(frozen=True, slots=True)
+class _Part:
+    cls: type
+    where: str
+    """Attribute path from :class:`Config` to the instance holding these fields."""
+    prefix: str = ""
+    only: tuple[str, ...] | None = None
+    rename: Mapping[str, str] = field(default_factory=dict)
+
+
+_NAV = "navigation"
+_DR = "navigation.dead_reckoning"
+SECTIONS: Mapping[str, tuple[_Part, ...]] = MappingProxyType(
     {
-        "navigation": {
-            "frame": _k(
-                "choice",
-                "enu",
-                "nav frame: enu (REP-103), ned, or initial (body "
-                "frame at the end of the initial rest)",
-                NAV_FRAMES,
-            ),
-            "align_min_s": _k("pos_float", 1.0, "shortest initial rest accepted for alignment, s"),
-            "align_max_s": _k("pos_float", 30.0, "alignment ends after this long at rest, s"),
-            "align_gyro_tol_deg_s": _k(
-                "pos_float", 2.9, "gyro deviation that counts as motion during alignment, °/s"
-            ),
-            "align_acc_tol_m_s2": _k(
-                "pos_float",
-                0.5,
-                "specific-force deviation that counts as motion during alignment, m/s²",
-            ),
-            "mag_max_age_s": _k(
-                "pos_float",
-                0.05,
-                "a magnetometer sample older than this at its IMU step is dropped, s",
-            ),
-        },
-        "attitude": {
-            "filter": _k("choice", "article", "attitude estimator", tuple(FILTERS)),
-            "process_model": _k(
-                "choice",
-                "random_walk",
-                "model of the angular rate state",
-                ("random_walk", "gauss_markov"),
-            ),
-            "omega_tau_s": _k("pos_float", 1.0, "correlation time of ω (gauss_markov), s"),
-            "gyro_noise_deg_s": _k(
-                "optional_pos_float",
-                None,
-                "gyro noise 1σ per sample, °/s (R); default from the AC RMS at rest",
-            ),
-            "omega_process": _k(
-                "choice",
-                "rate_walk",
-                "Q of ω: rate_walk (from omega_rate_walk_deg_s_sqrt_s) or article (Q₀ = R₀, "
-                "the gyro's AC RMS² at rest, per step)",
-                ("rate_walk", "article"),
-            ),
-            "omega_rate_walk_deg_s_sqrt_s": _k(
-                "pos_float", 50.0, "how fast the true rate can change, °/s/√s"
-            ),
-            "obs_tilt_sigma_deg": _k(
-                "pos_float", 2.0, "lower bound of the observation's tilt error, ° (1σ)"
-            ),
-            "obs_heading_sigma_deg": _k(
-                "pos_float", 4.0, "lower bound of the observation's heading error, ° (1σ)"
-            ),
-            "initial_attitude_sigma_deg": _k("pos_float", 5.0, "initial attitude 1σ, °"),
-            "acc_weight": _k("pos_float", 1.0, "weight of the gravity direction in the fit"),
-            "mag_weight": _k("pos_float", 0.1, "weight of the field direction in the fit"),
-        },
-        "gating": {
-            "acc_norm_tol_m_s2": _k(
-                "pos_float", 0.6, "accelerometer used while | |f| − g | is below this, m/s²"
-            ),
-            "acc_dir_tol_deg": _k(
-                "pos_float",
-                20.0,
-                "and while f is within this angle of the predicted vertical, °",
-            ),
-            "mag_norm_tol_uT": _k(
-                "pos_float", 4.0, "magnetometer used while | |m| − |m₀| | is below this, µT"
-            ),
-            "mag_dip_tol_deg": _k(
-                "pos_float", 4.0, "and while its dip angle is within this of the reference, °"
-            ),
-            "recovery_s": _k(
-                "pos_float",
-                10.0,
-                "a sensor rejected this long is taken back with its reference re-learned, s",
-            ),
-        },
-        "imu": {
-            "mounting": _k(
-                "mounting", "+X+Y+Z", "IMU chip axes → body (FLU): axis string or 3×3 matrix C_bs"
-            ),
-        },
-        "magnetometer": {
-            "mounting": _k(
-                "mounting",
-                "+X+Y+Z",
-                "magnetometer chip axes → body: axis string or 3×3 matrix C_bs",
-            ),
-            "calibration": _k(
-                "path",
-                "",
-                "magcal.toml written by `sinsd calibrate`; relative "
-                "paths are relative to this file; empty: uncalibrated",
-            ),
-        },
-        "dead_reckoning": {
-            "enabled": _k(
-                "bool",
-                True,
-                "velocity and position from the IMU alone: they drift without bound unless "
-                "the vehicle stops now and then",
-            ),
-            "profile": _k(
-                "choice",
-                "generic",
-                "presets the switches left unset: generic (rest detection, ZUPT, drift "
-                "removal: any vehicle) or chair (the article's rules for a pushed chair or "
-                "a slow wheeled robot on a floor)",
-                tuple(DR_PROFILES),
-            ),
-            "integration": _k(
-                "choice",
-                "trapezoid",
-                "trapezoid (first-order hold) or zoh (zero-order hold, to compare)",
-                INTEGRATIONS,
-            ),
-            "planar": _k(
-                "bool", None, "no vertical motion (attitude stays 3-D); default: the profile's"
-            ),
-            "gyro_only_moving": _k(
-                "bool",
-                None,
-                "keep the accelerometer out of the attitude while the vehicle translates "
-                "(tilt corrected at stops); default: the profile's",
-            ),
-            "gyro_only_max_s": _k(
-                "pos_float", 15.0, "longest stretch without the accelerometer, s"
-            ),
-            "rest_tilt": _k(
-                "bool",
-                None,
-                "at rest the accelerometer's tilt observation gets its rest noise, not "
-                "attitude.obs_tilt_sigma_deg; default: the profile's",
-            ),
-            "rest_window_s": _k("pos_float", 0.25, "stationary detector window (shortest rest), s"),
-            "rest_factor": _k(
-                "pos_float",
-                1.25,
-                "a rest begins with every detector statistic below this × its RMS at the "
-                "initial rest",
-            ),
-            "motion_factor": _k(
-                "pos_float", 1.5, "a rest ends with one statistic above this × its rest RMS"
-            ),
-            "rest_gyro_floor_deg_s": _k("pos_float", 0.1, "lowest gyro threshold (RMS), °/s"),
-            "rest_acc_floor_m_s2": _k(
-                "pos_float", 0.01, "lowest specific-force threshold (std, shift), m/s²"
-            ),
-            "zupt": _k("bool", True, "zero acceleration and velocity while at rest"),
-            "drift": _k("bool", True, "remove the baseline drift of the projected acceleration"),
-            "drift_rest_delay_s": _k(
-                "nonneg_float",
-                0.5,
-                "age of the rest's drift estimate in use (the detector ends rests late), s",
-            ),
-            "drift_moving_tau_s": _k(
-                "pos_float", 10.0, "drift learning from the const_acc rule while moving, s"
-            ),
-            "drift_max_m_s2": _k("pos_float", 0.3, "largest drift estimate, m/s²"),
-            "turns_after_stops": _k(
-                "bool",
-                None,
-                "a rotation starting at a stop is a turn in place: no translation; "
-                "default: the profile's",
-            ),
-            "turn_rate_deg_s": _k(
-                "pos_float", 5.0, "rotation rate about the vertical that is a turn, °/s"
-            ),
-            "turn_onset_s": _k(
-                "pos_float", 0.5, "a turn in place starts at most this long after a stop, s"
-            ),
-            "turn_settle_s": _k(
-                "pos_float", 0.5, "the turn hold lasts this long after the rotation, s"
-            ),
-            "const_acc": _k(
-                "bool",
-                None,
-                "acceleration constant longer than const_acc_s while moving is offset: zero "
-                "it; default: the profile's",
-            ),
-            "const_acc_s": _k("pos_float", 0.5, "longest constant acceleration, s"),
-            "const_acc_tol_m_s2": _k(
-                "pos_float", 0.01, "band within which the acceleration is constant, m/s²"
-            ),
-            "const_acc_max_m_s2": _k(
-                "pos_float", 0.05, "only an acceleration this small is taken for offset, m/s²"
-            ),
-            "const_acc_lowpass_s": _k("pos_float", 0.1, "low-pass the constancy is judged on, s"),
-            "const_vel": _k(
-                "bool",
-                None,
-                "velocity constant longer than const_vel_s means a stop: zero it; default: "
-                "the profile's (off: vehicles that glide)",
-            ),
-            "const_vel_s": _k("pos_float", 2.0, "longest constant velocity, s"),
-            "const_vel_tol_m_s": _k(
-                "pos_float", 0.01, "band within which the velocity is constant, m/s"
-            ),
-            "clip": _k(
-                "bool", None, "clip the acceleration to clip_acc_m_s2; default: the profile's"
-            ),
-            "clip_acc_m_s2": _k("pos_float", 1.0, "largest acceleration of the vehicle, m/s²"),
-            "pos_offset_sigma_m_s2": _k(
-                "nonneg_float",
-                None,
-                "position uncertainty: acceleration offset left after a rest, m/s² (1σ); "
-                "default: the profile's",
-            ),
-            "pos_offset_walk_m_s2_sqrt_s": _k(
-                "nonneg_float",
-                None,
-                "position uncertainty: how fast that offset wanders while moving, "
-                "m/s²/√s; default: the profile's",
-            ),
-        },
-        "hardware": {
-            "imu_spi_device": _k("str", "/dev/spidev0.0", "ADIS16470 spidev node"),
-            "imu_spi_speed_hz": _k(
-                "int",
-                1_000_000,
-                "ADIS16470 SCLK, Hz (bursts run at ≤ 1 MHz)",
-                bounds=(100_000, 2_000_000),
-            ),
-            "imu_drdy_chip": _k("str", "/dev/gpiochip0", "GPIO chip of the ADIS16470 DR line"),
-            "imu_drdy_line": _k("int", 24, "line offset of the ADIS16470 DR pin", bounds=(0, 1023)),
-            "imu_rate_hz": _k(
-                "pos_float",
-                200.0,
-                "IMU output rate, Hz: 2000/(DEC_RATE+1), nearest",
-                bounds=(1.0, 2000.0),
-            ),
-            "imu_filter_size": _k(
-                "int", 0, "ADIS16470 Bartlett filter B (FILT_CTRL): 2 × 2**B taps", bounds=(0, 6)
-            ),
-            "mag_enabled": _k("bool", True, "read the RM3100 (false: IMU only)"),
-            "mag_spi_device": _k("str", "/dev/spidev0.1", "RM3100 spidev node"),
-            "mag_spi_speed_hz": _k("int", 1_000_000, "RM3100 SCLK, Hz", bounds=(10_000, 1_000_000)),
-            "mag_drdy_chip": _k(
-                "str", "/dev/gpiochip0", "GPIO chip of the RM3100 DRDY line (if wired)"
-            ),
-            "mag_drdy_line": _k(
-                "int",
-                -1,
-                "line offset of the RM3100 DRDY pin; -1: not wired, STATUS is polled over SPI",
-                bounds=(-1, 1023),
-            ),
-            "mag_rate_hz": _k(
-                "pos_float",
-                100.0,
-                "magnetometer rate, Hz, rounded up to a TMRC rate (100 gives 146)",
-                bounds=(0.075, 600.0),
-            ),
-            "mag_cycle_count": _k(
-                "int", 200, "RM3100 cycle count (noise vs conversion time)", bounds=(30, 400)
-            ),
-            "mag_poll_interval_s": _k(
-                "pos_float",
-                0.0005,
-                "STATUS polling period while a measurement is due, s",
-                bounds=(5e-5, 0.1),
-            ),
-        },
-        "zenoh": {
-            "mode": _k("choice", "peer", "zenoh session mode", ("peer", "client")),
-            "listen": _k("str_list", ("tcp/127.0.0.1:7447",), "endpoints the daemon listens on"),
-            "connect": _k(
-                "str_list", (), "endpoints to connect to (a zenoh router, e.g. tcp/10.0.0.1:7447)"
-            ),
-            "multicast_scouting": _k("bool", False, "UDP multicast discovery (224.0.0.224:7446)"),
-            "prefix": _k("str", "", "key prefix; empty: sinsd/<hostname>"),
-        },
-        "daemon": {
-            "publish_rate_hz": _k(
-                "nonneg_float",
-                0.0,
-                "pose rate, Hz: 0 publishes every IMU sample, otherwise "
-                "every round(imu rate / this)-th",
-            ),
-            "publish_imu": _k("bool", True, "publish scaled IMU samples on <prefix>/imu"),
-            "publish_mag": _k("bool", True, "publish magnetometer samples on <prefix>/mag"),
-            "status_period_s": _k(
-                "pos_float", 1.0, "status publication period, s", bounds=(0.05, 3600.0)
-            ),
-            "imu_timeout_s": _k(
-                "pos_float", 5.0, "exit with an error after this long without an IMU sample, s"
-            ),
-            "state_directory": _k(
-                "path",
-                "",
-                "where a calibration or overrides set over zenoh persist; empty: "
-                "$STATE_DIRECTORY (systemd), else $XDG_STATE_HOME/sinsd or ~/.local/state/sinsd",
-            ),
-            "sched_priority": _k(
-                "int",
-                0,
-                "SCHED_FIFO priority of the sampling thread; 0: SCHED_OTHER",
-                bounds=(0, 99),
-            ),
-            "cpu_affinity": _k(
-                "int_list",
-                (),
-                "CPUs the sampling thread may run on; empty: any",
-                bounds=(0, 4095),
-            ),
-            "switch_interval_s": _k(
-                "pos_float",
-                0.001,
-                "GIL switch interval (sys.setswitchinterval), s",
-                bounds=(1e-5, 0.1),
-            ),
-        },
-        "sim": {
-            "scenario": _k("choice", "chair", "scenario of `sinsd run --sim`", SIM_SCENARIOS),
-            "duration_s": _k(
-                "pos_float", 3600.0, "length of the scenario's motion; at rest after it, s"
-            ),
-            "seed": _k("int", 0, "scenario and sensor-error seed"),
-            "mag_drdy_line": _k("bool", False, "simulate a wired RM3100 DRDY pin"),
-            "imu_dead": _k(
-                "choice",
-                "",
-                "fault: ADIS16470 MISO stuck at zeros or ones",
-                ("", "zeros", "ones"),
-            ),
-            "imu_prod_id": _k(
-                "int",
-                -1,
-                "fault: PROD_ID the ADIS16470 answers; -1: its own",
-                bounds=(-1, 0xFFFF),
-            ),
-            "mag_dead": _k(
-                "choice", "", "fault: RM3100 MISO stuck at zeros or ones", ("", "zeros", "ones")
-            ),
-            "mag_revid": _k(
-                "int", -1, "fault: REVID the RM3100 answers; -1: its own", bounds=(-1, 0xFF)
-            ),
-            "loop_stall_after_s": _k(
-                "nonneg_float",
-                0.0,
-                "test hook: stall the sampling loop this long after the start, s; 0: never",
-            ),
-            "loop_stall_s": _k(
-                "nonneg_float", 0.0, "test hook: how long the stall blocks the loop, s"
-            ),
-        },
+        "navigation": (
+            _Part(
+                NavigatorParams,
+                _NAV,
+                only=(
+                    "frame",
+                    "align_min_s",
+                    "align_max_s",
+                    "align_gyro_tol_rad_s",
+                    "align_acc_tol_m_s2",
+                    "mag_max_age_s",
+                ),
+            ),
+        ),
+        "attitude": (
+            _Part(NavigatorParams, _NAV, only=("filter",)),
+            _Part(ArticleEkfParams, "navigation.ekf"),
+            _Part(WahbaParams, "navigation.wahba"),
+        ),
+        "gating": (_Part(GatingParams, "navigation.gating"),),
+        "imu": (_Part(NavigatorParams, _NAV, only=("C_bs_imu",), rename={"C_bs_imu": "mounting"}),),
+        "magnetometer": (
+            _Part(NavigatorParams, _NAV, only=("C_bs_mag",), rename={"C_bs_mag": "mounting"}),
+            _Part(Presets, "presets", only=("calibration",)),
+        ),
+        "dead_reckoning": (
+            _Part(DeadReckoningParams, _DR, only=("enabled",)),
+            _Part(Presets, "presets", only=("profile",)),
+            _Part(
+                DeadReckoningParams,
+                _DR,
+                only=("integration", "gyro_only_moving", "gyro_only_max_s", "rest_tilt"),
+            ),
+            _Part(StationaryParams, f"{_DR}.rest", prefix="rest_"),
+            _Part(RulesParams, f"{_DR}.rules"),
+            _Part(DriftParams, f"{_DR}.drift", prefix="drift_"),
+            _Part(UncertaintyParams, f"{_DR}.uncertainty"),
+        ),
+        "hardware": (_Part(HardwareConfig, "hardware"),),
+        "zenoh": (_Part(ZenohConfig, "zenoh"),),
+        "daemon": (_Part(DaemonConfig, "daemon"),),
+        "sim": (_Part(SimConfig, "sim"),),
     }
 )
 
+SECTION_DOCS: Mapping[str, str] = MappingProxyType(
+    {
+        "navigation": "Frames and the initial static alignment.",
+        "attitude": "The attitude filter (the article's EKF) and its observation.",
+        "gating": "Loose coupling: when the accelerometer and the magnetometer are used.",
+        "imu": "The ADIS16470's mounting.",
+        "magnetometer": "The RM3100's mounting and calibration.",
+        "dead_reckoning": "Velocity and position from the IMU alone. They drift without bound "
+        "unless the vehicle stops now and then: each rest zeroes the velocity, nothing "
+        "observes position, and p_var_m2 in the pose says how far it may have drifted since "
+        "the last rest.",
+        "hardware": "The chips and how they are wired (read at start; restart to change).",
+        "zenoh": "The Zenoh session (read at start).",
+        "daemon": "Publication, health, persistence, real time (read at start).",
+        "sim": "The simulated world of `sinsd run --sim` (read at start).",
+    }
+)
+
+RENAMED: Mapping[str, str] = MappingProxyType(
+    {
+        "dead_reckoning.rest_factor": "dead_reckoning.rest_enter_factor",
+        "dead_reckoning.motion_factor": "dead_reckoning.rest_exit_factor",
+        "dead_reckoning.drift": "dead_reckoning.drift_enabled",
+        "dead_reckoning.pos_offset_sigma_m_s2": "dead_reckoning.acc_offset_sigma_m_s2",
+        "dead_reckoning.pos_offset_walk_m_s2_sqrt_s": "dead_reckoning.acc_offset_walk_m_s2_sqrt_s",
+    }
+)
+"""Keys of sinsd 0.1 and their new names (an old key is an error that names the new one)."""
+
+RESTART_SECTIONS = ("hardware", "zenoh", "daemon", "sim")
+"""Sections a running daemon reads once at start; changing them needs a restart."""
+
 
 @dataclass(frozen=True, slots=True)
-class Config:
-    """A validated configuration: ``values[section][key]`` with defaults filled in."""
+class Key:
+    """One configuration key: where its value goes and what it declares."""
 
-    values: Mapping[str, Mapping[str, Any]]
-    source: str
-    """Where it came from (file path or ``<defaults>``)."""
+    section: str
+    name: str
+    part: _Part
+    field: str
+    spec: ParamSpec
+    typ: Any
+    default: Any
 
-    def __getitem__(self, section: str) -> Mapping[str, Any]:
-        return self.values[section]
+    @property
+    def path(self) -> str:
+        return f"{self.section}.{self.name}"
+
+
+def _key_name(part: _Part, name: str, s: ParamSpec) -> str:
+    if name in part.rename:
+        return part.rename[name]
+    if s.angular:
+        if "_rad" not in name:
+            raise AssertionError(f"angular parameter {part.cls.__name__}.{name} lacks _rad")
+        name = name.replace("_rad", "_deg", 1)
+    return part.prefix + name
+
+
+def _build_keys() -> dict[str, dict[str, Key]]:
+    out: dict[str, dict[str, Key]] = {}
+    for section, parts in SECTIONS.items():
+        table = out[section] = {}
+        for part in parts:
+            defaults = part.cls()
+            for f, s, typ in specs(part.cls):
+                if not s.config or (part.only is not None and f.name not in part.only):
+                    continue
+                name = _key_name(part, f.name, s)
+                if name in table:
+                    raise AssertionError(f"config key {section}.{name} declared twice")
+                table[name] = Key(section, name, part, f.name, s, typ, getattr(defaults, f.name))
+    return out
+
+
+KEYS: Mapping[str, Mapping[str, Key]] = MappingProxyType(
+    {s: MappingProxyType(t) for s, t in _build_keys().items()}
+)
+"""Every configuration key by section and name, derived from the declarations."""
+
+_BY_FIELD = {(k.part.where, k.field): k for t in KEYS.values() for k in t.values()}
+
+
+# -- validation -----------------------------------------------------------------------------
 
 
 def _fail(source: str, path: str, msg: str) -> ConfigError:
@@ -440,118 +410,127 @@ def _fail(source: str, path: str, msg: str) -> ConfigError:
 
 
 def _unknown(source: str, path: str, name: str, known: list[str]) -> ConfigError:
+    if path in RENAMED:
+        return _fail(source, path, f"renamed to {RENAMED[path]}")
     near = difflib.get_close_matches(name, known, n=1)
     hint = f"; did you mean {near[0]!r}?" if near else f"; known: {', '.join(sorted(known))}"
     return _fail(source, path, f"unknown key{hint}")
 
 
-def _check_value(source: str, path: str, key: Key, value: Any, base_dir: Path) -> Any:
-    def number() -> float:
-        if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise _fail(source, path, f"expected a number, got {type(value).__name__} {value!r}")
-        v = float(value)
-        if not math.isfinite(v):
-            raise _fail(source, path, f"must be finite, got {value!r}")
-        return in_bounds(v)
-
-    def in_bounds(v: float) -> Any:
-        b = key.bounds
-        if b is not None and not b[0] <= v <= b[1]:
-            raise _fail(source, path, f"must be within {b[0]:g}..{b[1]:g}, got {v!r}")
-        return v
-
-    k = key.kind
-    if k == "float":
-        return number()
-    if k in ("pos_float", "optional_pos_float"):
-        v = number()
-        if v <= 0:
-            raise _fail(source, path, f"must be > 0, got {value!r}")
-        return v
-    if k == "nonneg_float":
-        v = number()
-        if v < 0:
-            raise _fail(source, path, f"must be ≥ 0, got {value!r}")
-        return v
-    if k == "int":
-        if isinstance(value, bool) or not isinstance(value, int):
-            raise _fail(source, path, f"expected an integer, got {value!r}")
-        return in_bounds(value)
-    if k in ("str_list", "int_list"):
-        want = str if k == "str_list" else int
-        if not isinstance(value, list) or any(
-            isinstance(v, bool) or not isinstance(v, want) for v in value
-        ):
-            what = "strings" if want is str else "integers"
-            raise _fail(source, path, f"expected a list of {what}, got {value!r}")
-        if want is int:
-            for v in value:
-                in_bounds(v)
-        return tuple(value)
-    if k == "bool":
-        if not isinstance(value, bool):
-            raise _fail(source, path, f"expected true or false, got {value!r}")
-        return value
-    if k in ("str", "choice", "path"):
-        if not isinstance(value, str):
-            raise _fail(source, path, f"expected a string, got {type(value).__name__} {value!r}")
-        if k == "choice" and value not in key.choices:
-            raise _fail(source, path, f"{value!r} is not one of {', '.join(key.choices)}")
-        if k == "path" and value:
-            p = Path(value).expanduser()
-            return str(p if p.is_absolute() else (base_dir / p))
-        return value
-    if k == "mounting":
+def _check_key(source: str, key: Key, value: Any, base_dir: Path) -> Any:
+    """A TOML value → the stored value (degrees → radians, parsed, path resolved)."""
+    s = key.spec
+    scale = _DEG if s.angular else 1.0
+    if s.parse is not None:
         try:
-            return mounting.parse(value)
-        except mounting.MountingError as exc:
-            raise _fail(source, path, str(exc)) from None
-    raise AssertionError(f"schema kind {k!r}")
+            return s.parse(value)
+        except (ValueError, TypeError, MountingError) as exc:
+            raise _fail(source, key.path, str(exc)) from None
+    if s.angular and isinstance(value, (int, float)) and not isinstance(value, bool):
+        value = value * _DEG
+    try:
+        v = check(key.path, s, key.typ, value, shown_scale=1.0 / scale)
+    except ParamError as exc:
+        raise ConfigError(f"{source}: {exc}") from None
+    if s.path and v:
+        p = Path(v).expanduser()
+        v = str(p if p.is_absolute() else (base_dir / p))
+    return v
+
+
+def _show(key: Key, value: Any) -> Any:
+    """A stored value as it is written in TOML (radians → degrees)."""
+    s = key.spec
+    if s.show is not None:
+        return s.show(value)
+    if s.angular and value is not None:
+        return value / _DEG
+    if isinstance(value, tuple):
+        return list(value)
+    return value
+
+
+def _get(obj: Any, where: str) -> Any:
+    for name in where.split("."):
+        obj = getattr(obj, name)
+    return obj
 
 
 def from_mapping(
     data: Mapping[str, Any], source: str = "<config>", base_dir: Path | None = None
 ) -> Config:
-    """Validate a parsed TOML document against ``SCHEMA``."""
+    """Validate a parsed TOML document against the declarations."""
     base_dir = base_dir or Path.cwd()
-    values: dict[str, dict[str, Any]] = {}
+    given: dict[str, dict[str, Any]] = {}
     for section, table in data.items():
-        if section not in SCHEMA:
-            raise _unknown(source, section, section, list(SCHEMA))
+        if section not in KEYS:
+            raise _unknown(source, section, section, list(KEYS))
         if not isinstance(table, Mapping):
             raise _fail(source, section, "expected a table ([section])")
-        for name in table:
-            if name not in SCHEMA[section]:
-                raise _unknown(source, f"{section}.{name}", name, list(SCHEMA[section]))
-    for section, keys in SCHEMA.items():
-        table = data.get(section, {})
-        out: dict[str, Any] = {}
-        for name, key in keys.items():
-            path = f"{section}.{name}"
-            if name in table:
-                out[name] = _check_value(source, path, key, table[name], base_dir)
-            elif key.kind == "mounting":
-                out[name] = mounting.parse(key.default)
-            else:
-                out[name] = key.default
-        values[section] = MappingProxyType(out)
-    nav = values["navigation"]
-    if nav["align_min_s"] > nav["align_max_s"]:
-        raise _fail(source, "navigation.align_min_s", "must not exceed navigation.align_max_s")
-    return Config(MappingProxyType(values), source)
+        out = given[section] = {}
+        for name, value in table.items():
+            key = KEYS[section].get(name)
+            if key is None:
+                raise _unknown(source, f"{section}.{name}", name, list(KEYS[section]))
+            out[name] = _check_key(source, key, value, base_dir)
+    values: dict[str, dict[str, Any]] = {}
+    for section, table in given.items():
+        for name, v in table.items():
+            key = KEYS[section][name]
+            values.setdefault(key.part.where, {})[key.field] = v
+    profile = values.get("presets", {}).get("profile", Presets().profile)
+    for name, v in DR_PROFILES[profile].items():
+        for where in (_DR, f"{_DR}.rules", f"{_DR}.uncertainty"):
+            if (where, name) in _BY_FIELD:
+                values.setdefault(where, {}).setdefault(name, v)
+    assert set(DR_PROFILES[profile]) <= set(PROFILE_KEYS)
+    cfg = _build(Config, "", values, source)
+    cal = cfg.presets.calibration
+    if cal:
+        mag = load_magcal(cal)
+        cfg = with_calibration(cfg, mag.hard_iron_uT, mag.soft_iron)
+    doc = MappingProxyType({s: MappingProxyType(t) for s, t in given.items()})
+    return dataclasses.replace(cfg, source=source, document=doc, base_dir=base_dir)
+
+
+def _build(cls: type, where: str, values: Mapping[str, Mapping[str, Any]], source: str) -> Any:
+    """``cls`` with the values for ``where``, nested dataclasses built the same way."""
+    kwargs = dict(values.get(where, {}))
+    for f in dataclasses.fields(cls):
+        if f.name not in kwargs and dataclasses.is_dataclass(f.default_factory):
+            sub = f"{where}.{f.name}" if where else f.name
+            kwargs[f.name] = _build(f.default_factory, sub, values, source)
+    try:
+        return cls(**kwargs)
+    except ParamError as exc:
+        # "Class.field: ..." from a dataclass: name the key instead.
+        msg = str(exc)
+        head, _, rest = msg.partition(": ")
+        _, _, name = head.partition(".")
+        key = _BY_FIELD.get((where, name))
+        raise ConfigError(f"{source}: {key.path if key else head}: {rest}") from None
+
+
+def with_calibration(cfg: Config, hard_iron_uT: Any, soft_iron: Any) -> Config:
+    """``cfg`` with the navigator using this magnetometer calibration (chip axes)."""
+    nav = dataclasses.replace(
+        cfg.navigation,
+        mag_hard_iron_uT=np.array(hard_iron_uT, dtype=float),
+        mag_soft_iron=np.array(soft_iron, dtype=float),
+    )
+    return dataclasses.replace(cfg, navigation=nav)
 
 
 def override(cfg: Config, key_path: str, value: Any, base_dir: Path | None = None) -> Config:
     """A copy of ``cfg`` with one key (``section.key``) set, validated like a file's."""
     section, _, name = key_path.partition(".")
-    if section not in SCHEMA or name not in SCHEMA[section]:
+    if section not in KEYS or name not in KEYS[section]:
         raise ConfigError(f"{key_path}: not a configuration key")
-    checked = _check_value(
-        "<command line>", key_path, SCHEMA[section][name], value, base_dir or Path.cwd()
-    )
-    values = {k: dict(v) for k, v in cfg.values.items()}
-    values[section][name] = checked
-    return Config(MappingProxyType({k: MappingProxyType(v) for k, v in values.items()}), cfg.source)
+    if base_dir is not None and KEYS[section][name].spec.path and value:
+        p = Path(value).expanduser()
+        value = str(p if p.is_absolute() else base_dir / p)
+    doc = merge_overrides(cfg.document, {section: {name: value}})
+    return from_mapping(doc, cfg.source, cfg.base_dir)
 
 
 def load(path: str | Path | None) -> Config:
@@ -559,15 +538,87 @@ def load(path: str | Path | None) -> Config:
     if path is None:
         return from_mapping({}, "<defaults>")
     path = Path(path)
+    return from_mapping(read_toml(path), str(path), path.resolve().parent)
+
+
+def read_toml(path: str | Path) -> dict[str, Any]:
+    """A TOML file as a plain dict (not validated); ConfigError naming the file."""
+    path = Path(path)
     try:
         text = path.read_text(encoding="utf-8")
     except OSError as exc:
         raise ConfigError(f"{path}: cannot read: {exc.strerror}") from None
+    except UnicodeDecodeError:
+        raise ConfigError(f"{path}: not a text file (UTF-8)") from None
     try:
-        data = tomllib.loads(text)
+        return tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"{path}: not valid TOML: {exc}") from None
-    return from_mapping(data, str(path), path.resolve().parent)
+
+
+def to_document(cfg: Config) -> dict[str, dict[str, Any]]:
+    """Every key's effective value as written in TOML (degrees, strings, lists)."""
+    return {
+        section: {
+            name: _show(key, _get(cfg, f"{key.part.where}.{key.field}"))
+            for name, key in table.items()
+        }
+        for section, table in KEYS.items()
+    }
+
+
+def to_jsonable(cfg: Config) -> dict[str, dict[str, Any]]:
+    """The effective values as JSON-ready data (as in TOML: degrees, nested lists)."""
+    return to_document(cfg)
+
+
+# -- the documented example -------------------------------------------------------------------
+
+_EXAMPLE_HEADER = """\
+sinsd configuration: /etc/sinsd/sinsd.toml for the systemd service.
+
+Every key is optional: a commented line shows the key with its default, then its unit
+and meaning. Unknown keys and wrong types are errors naming the key (exit status 2).
+Degrees only in keys ending _deg or _deg_s. Relative paths are relative to this file. A
+calibration or overrides set over Zenoh while the daemon runs are kept in the state
+directory (/var/lib/sinsd) and win over this file; `sinsd status` says which
+calibration is in use.
+
+Generated from the parameter declarations by `python -m sinsd.config`; a test keeps it
+equal to them."""
+
+
+def _toml_default(key: Key) -> str:
+    return _toml_value(_show(key, key.default)) if key.default is not None else ""
+
+
+def example_toml() -> str:
+    """The documented configuration: every key, commented out, at its default."""
+    wrap = textwrap.TextWrapper(width=92, initial_indent="#     ", subsequent_indent="#     ")
+    lines = [f"# {x}".rstrip() for x in _EXAMPLE_HEADER.splitlines()]
+    for section, table in KEYS.items():
+        lines += ["", f"[{section}]"]
+        lines += [f"# {x}" for x in textwrap.wrap(SECTION_DOCS[section], 90)]
+        for name, key in table.items():
+            s = key.spec
+            value = _toml_default(key)
+            assign = f"# {name} = {value}" if value else f"# {name} ="
+            unit = "° or °-based" if s.angular else s.unit
+            unit = _DEG_UNITS.get(s.unit, unit)
+            doc = s.doc + (f" [{unit}]" if unit else "")
+            if s.profile:
+                presets = ", ".join(
+                    f"{p}: {_toml_value(_show(key, v[key.field]))}"
+                    for p, v in DR_PROFILES.items()
+                    if key.field in v
+                )
+                doc += f" (profile; {presets})" if presets else " (profile)"
+            lines.append(assign)
+            lines += wrap.wrap(doc)
+    return "\n".join(lines) + "\n"
+
+
+_DEG_UNITS = {"rad": "°", "rad/s": "°/s", "rad/s/√s": "°/s/√s"}
 
 
 # -- magnetometer calibration file ------------------------------------------------------
@@ -657,130 +708,7 @@ def write_magcal(path: str | Path, cal: MagCalibration, note: str = "") -> None:
     Path(path).write_text("\n".join(lines) + "\n", encoding="utf-8")
 
 
-# -- to the navigator ---------------------------------------------------------------------
-
-_DEG = math.pi / 180.0
-
-
-def navigator_params(
-    cfg: Config, load_calibration: Callable[[str], MagCalibration] = load_magcal
-) -> NavigatorParams:
-    """The navigator's parameters (SI) from a validated config, calibration loaded."""
-    nav, att, gate = cfg["navigation"], cfg["attitude"], cfg["gating"]
-    mag = cfg["magnetometer"]
-    hard, soft = np.zeros(3), np.eye(3)
-    if mag["calibration"]:
-        cal = load_calibration(mag["calibration"])
-        hard, soft = cal.hard_iron_uT, cal.soft_iron
-
-    def var(sigma_deg_s: float | None) -> float | None:
-        return None if sigma_deg_s is None else (sigma_deg_s * _DEG) ** 2
-
-    return NavigatorParams(
-        frame=nav["frame"],
-        filter=att["filter"],
-        C_bs_imu=cfg["imu"]["mounting"],
-        C_bs_mag=mag["mounting"],
-        mag_hard_iron_uT=hard,
-        mag_soft_iron=soft,
-        align_min_s=nav["align_min_s"],
-        align_max_s=nav["align_max_s"],
-        align_gyro_tol_rad_s=nav["align_gyro_tol_deg_s"] * _DEG,
-        align_acc_tol_m_s2=nav["align_acc_tol_m_s2"],
-        mag_max_age_s=nav["mag_max_age_s"],
-        ekf=ArticleEkfParams(
-            process_model=att["process_model"],
-            omega_tau_s=att["omega_tau_s"],
-            gyro_var_rad2_s2=var(att["gyro_noise_deg_s"]),
-            omega_process=att["omega_process"],
-            omega_rate_walk_rad_s_sqrt_s=att["omega_rate_walk_deg_s_sqrt_s"] * _DEG,
-            obs_tilt_sigma_deg=att["obs_tilt_sigma_deg"],
-            obs_heading_sigma_deg=att["obs_heading_sigma_deg"],
-            initial_attitude_sigma_deg=att["initial_attitude_sigma_deg"],
-        ),
-        gating=GatingParams(
-            acc_norm_tol_m_s2=gate["acc_norm_tol_m_s2"],
-            acc_dir_tol_rad=gate["acc_dir_tol_deg"] * _DEG,
-            mag_norm_tol_uT=gate["mag_norm_tol_uT"],
-            mag_dip_tol_rad=gate["mag_dip_tol_deg"] * _DEG,
-            recovery_s=gate["recovery_s"],
-        ),
-        wahba=WahbaParams(acc_weight=att["acc_weight"], mag_weight=att["mag_weight"]),
-        dead_reckoning=_dead_reckoning_params(cfg),
-    )
-
-
-def _dead_reckoning_params(cfg: Config) -> DeadReckoningParams:
-    """``[dead_reckoning]``: keys left unset from the profile, degrees to radians."""
-    dr = cfg["dead_reckoning"]
-    if dr["rest_factor"] > dr["motion_factor"]:
-        raise _fail(
-            cfg.source, "dead_reckoning.rest_factor", "must not exceed dead_reckoning.motion_factor"
-        )
-    base = DeadReckoningParams(
-        enabled=dr["enabled"],
-        integration=dr["integration"],
-        rest=StationaryParams(
-            window_s=dr["rest_window_s"],
-            rest_factor=dr["rest_factor"],
-            motion_factor=dr["motion_factor"],
-            gyro_floor_rad_s=dr["rest_gyro_floor_deg_s"] * _DEG,
-            acc_floor_m_s2=dr["rest_acc_floor_m_s2"],
-        ),
-        rules=RulesParams(
-            zupt=dr["zupt"],
-            turn_rate_rad_s=dr["turn_rate_deg_s"] * _DEG,
-            turn_onset_s=dr["turn_onset_s"],
-            turn_settle_s=dr["turn_settle_s"],
-            const_acc_s=dr["const_acc_s"],
-            const_acc_tol_m_s2=dr["const_acc_tol_m_s2"],
-            const_acc_max_m_s2=dr["const_acc_max_m_s2"],
-            const_acc_lowpass_s=dr["const_acc_lowpass_s"],
-            const_vel_s=dr["const_vel_s"],
-            const_vel_tol_m_s=dr["const_vel_tol_m_s"],
-            clip_acc_m_s2=dr["clip_acc_m_s2"],
-        ),
-        drift=DriftParams(
-            enabled=dr["drift"],
-            rest_delay_s=dr["drift_rest_delay_s"],
-            moving_tau_s=dr["drift_moving_tau_s"],
-            max_m_s2=dr["drift_max_m_s2"],
-        ),
-        gyro_only_max_s=dr["gyro_only_max_s"],
-    )
-    keys = {
-        "planar": dr["planar"],
-        "turns_after_stops": dr["turns_after_stops"],
-        "const_acc": dr["const_acc"],
-        "const_vel": dr["const_vel"],
-        "clip": dr["clip"],
-        "gyro_only_moving": dr["gyro_only_moving"],
-        "rest_tilt": dr["rest_tilt"],
-        "acc_offset_sigma_m_s2": dr["pos_offset_sigma_m_s2"],
-        "acc_offset_walk_m_s2_sqrt_s": dr["pos_offset_walk_m_s2_sqrt_s"],
-    }
-    return dead_reckoning_profile(
-        dr["profile"], base=base, **{k: v for k, v in keys.items() if v is not None}
-    )
-
-
-# -- the daemon: restart-only sections, runtime overrides, devices, state, endpoints ------------
-
-RESTART_SECTIONS = ("hardware", "zenoh", "daemon", "sim")
-"""Sections a running daemon reads once at start; changing them needs a restart."""
-
-
-def read_toml(path: str | Path) -> dict[str, Any]:
-    """A TOML file as a plain dict (not validated); ConfigError naming the file."""
-    path = Path(path)
-    try:
-        text = path.read_text(encoding="utf-8")
-    except OSError as exc:
-        raise ConfigError(f"{path}: cannot read: {exc.strerror}") from None
-    try:
-        return tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"{path}: not valid TOML: {exc}") from None
+# -- the daemon: runtime overrides, state, endpoints ----------------------------------------
 
 
 def merge_overrides(
@@ -839,46 +767,6 @@ def dump_toml(doc: Mapping[str, Mapping[str, Any]], note: str = "") -> str:
     return "\n".join(lines) + "\n"
 
 
-def to_jsonable(cfg: Config) -> dict[str, dict[str, Any]]:
-    """The validated values as JSON-ready data (matrices as nested lists, radians as given)."""
-
-    def plain(v: Any) -> Any:
-        if isinstance(v, np.ndarray):
-            return v.tolist()
-        if isinstance(v, tuple):
-            return [plain(x) for x in v]
-        return v
-
-    return {s: {k: plain(v) for k, v in table.items()} for s, table in cfg.values.items()}
-
-
-_SPIDEV = re.compile(r"/dev/spidev(\d+)\.(\d+)")
-
-
-def spidev_address(cfg: Config, key_path: str) -> tuple[int, int]:
-    """(bus, chip select) of the ``/dev/spidevB.C`` node at ``section.key``."""
-    section, _, name = key_path.partition(".")
-    value = cfg[section][name]
-    m = _SPIDEV.fullmatch(value)
-    if m is None:
-        raise _fail(cfg.source, key_path, f"expected /dev/spidev<bus>.<cs>, got {value!r}")
-    return int(m.group(1)), int(m.group(2))
-
-
-def state_directory(cfg: Config, environ: Mapping[str, str] | None = None) -> Path:
-    """Where runtime state persists: ``daemon.state_directory``, else systemd's
-    ``$STATE_DIRECTORY`` (its first entry), else ``$XDG_STATE_HOME/sinsd``, else
-    ``~/.local/state/sinsd``."""
-    env = os.environ if environ is None else environ
-    if cfg["daemon"]["state_directory"]:
-        return Path(cfg["daemon"]["state_directory"])
-    if env.get("STATE_DIRECTORY"):
-        return Path(env["STATE_DIRECTORY"].split(":")[0])
-    if env.get("XDG_STATE_HOME"):
-        return Path(env["XDG_STATE_HOME"]) / "sinsd"
-    return Path.home() / ".local" / "state" / "sinsd"
-
-
 _WILDCARD_HOSTS = {"0.0.0.0": "127.0.0.1", "[::]": "[::1]"}
 
 
@@ -886,14 +774,18 @@ def client_endpoints(cfg: Config) -> tuple[str, ...]:
     """Endpoints a local client connects to for the daemon this configuration runs: the
     daemon's ``connect`` endpoints (a router) if any, else its ``listen`` endpoints with
     wildcard addresses turned into loopback."""
-    z = cfg["zenoh"]
-    if z["connect"]:
-        return tuple(z["connect"])
+    z = cfg.zenoh
+    if z.connect:
+        return tuple(z.connect)
     out = []
-    for endpoint in z["listen"]:
+    for endpoint in z.listen:
         proto, sep, rest = endpoint.partition("/")
         host, colon, port = rest.rpartition(":")
         if sep and colon and host in _WILDCARD_HOSTS:
             endpoint = f"{proto}/{_WILDCARD_HOSTS[host]}:{port}"
         out.append(endpoint)
     return tuple(out)
+
+
+if __name__ == "__main__":
+    sys.stdout.write(example_toml())

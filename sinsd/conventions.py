@@ -25,3 +25,6 @@ NAV_FRAMES: Final[tuple[str, ...]] = ("enu", "ned", "initial")
 
 DEG: Final = 0.017453292519943295
 """One degree in radians."""
+
+DEFAULT_ENDPOINT: Final = "tcp/127.0.0.1:7447"
+"""Where the daemon listens and its clients connect unless configured otherwise."""

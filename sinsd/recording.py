@@ -10,6 +10,7 @@ skipped silently.
 from __future__ import annotations
 
 import csv
+import heapq
 import math
 import re
 from collections.abc import Iterator, Sequence
@@ -19,7 +20,7 @@ from typing import TextIO
 
 import numpy as np
 
-from sinsd.samples import NavSolution
+from sinsd.samples import ImuSample, MagSample, NavSolution
 
 SENSOR_HEADER = (
     "t_s",
@@ -147,6 +148,17 @@ def read_sensor_csv(path: str | Path) -> Iterator[SensorRow]:
             yield SensorRow(_seconds_to_ns(row[0], t_s), gyr, acc, mag)
 
 
+def read_sensor_samples(path: str | Path) -> Iterator[ImuSample | MagSample]:
+    """The samples of a sensor CSV in file order; a row with both groups gives its field
+    sample first (it is applied at the IMU step of the same time)."""
+    for row in read_sensor_csv(path):
+        if row.mag_s_uT is not None:
+            yield MagSample(row.t_ns, row.mag_s_uT)
+        if row.omega_s_rad_s is not None:
+            assert row.f_s_m_s2 is not None
+            yield ImuSample(row.t_ns, row.omega_s_rad_s, row.f_s_m_s2)
+
+
 def _fmt(x: float) -> str:
     return format(x, ".10g")
 
@@ -169,6 +181,75 @@ class SensorCsvWriter:
         for group in (omega_s_rad_s, f_s_m_s2, mag_s_uT):
             parts.extend(("", "", "") if group is None else (_fmt(float(v)) for v in group))
         self._fh.write(",".join(parts) + "\n")
+
+
+class SensorCsvSink:
+    """A pipeline sink writing the sensor CSV in time order.
+
+    Field samples arrive after IMU samples newer than them (stamped at the middle of
+    their measurement), so rows are held for ``hold_ns`` behind the newest sample and
+    written in time order; an IMU and a field sample of the same time share a row.
+    ``close()`` writes what is held.
+    """
+
+    def __init__(self, fh: TextIO, hold_ns: int) -> None:
+        self._writer = SensorCsvWriter(fh)
+        self._hold_ns = hold_ns
+        self._heap: list[tuple[int, int, ImuSample | MagSample]] = []
+        self._n = 0
+        self._row: list = []
+        self.rows = 0
+        self.first_t_ns: int | None = None
+        self.last_t_ns: int | None = None
+
+    def imu(self, s: ImuSample) -> None:
+        self._push(s)
+
+    def mag(self, s: MagSample) -> None:
+        self._push(s)
+
+    def solution(self, sol: NavSolution, s: ImuSample) -> None:
+        pass
+
+    def _push(self, s: ImuSample | MagSample) -> None:
+        # The counter keeps equal times in arrival order (field before IMU in a row).
+        self._n += 1
+        heapq.heappush(self._heap, (s.t_ns, self._n, s))
+        self._release(s.t_ns - self._hold_ns)
+
+    def _release(self, before_ns: int | None) -> None:
+        heap = self._heap
+        while heap and (before_ns is None or heap[0][0] < before_ns):
+            t_ns, _, s = heapq.heappop(heap)
+            row = self._row
+            if row and row[0] != t_ns:
+                self._emit()
+            if not self._row:
+                self._row = row = [t_ns, None, None, None]
+            if isinstance(s, ImuSample):
+                if row[1] is not None:
+                    self._emit()
+                    self._row = row = [t_ns, None, None, None]
+                row[1], row[2] = s.omega_s_rad_s, s.f_s_m_s2
+            else:
+                if row[3] is not None:
+                    self._emit()
+                    self._row = row = [t_ns, None, None, None]
+                row[3] = s.mag_s_uT
+
+    def _emit(self) -> None:
+        r = self._row
+        if self.first_t_ns is None:
+            self.first_t_ns = r[0]
+        self.last_t_ns = r[0]
+        self._writer.write(r[0], r[1], r[2], r[3])
+        self.rows += 1
+        self._row = []
+
+    def close(self) -> None:
+        self._release(None)
+        if self._row:
+            self._emit()
 
 
 def _pose_fields(t_ns: int, q: object, p: object, v: object) -> str:

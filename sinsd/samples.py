@@ -32,7 +32,10 @@ class MagSample:
     """One RM3100 output: magnetic flux density (µT), chip axes, uncalibrated."""
 
     t_ns: int
+    """Middle of the measurement (the RM3100 measures X, Y, Z one after the other)."""
     mag_s_uT: tuple[float, float, float]
+    t_sigma_ns: int = 0
+    """Half-width of the interval ``t_ns`` is known to (STATUS polling); 0 on a DRDY edge."""
 
 
 class NavFlags(enum.IntFlag):

@@ -198,6 +198,95 @@ class Rm3100Stats:
     """DRDY edges the kernel dropped (pin mode only)."""
 
 
+class ContinuousTiming:
+    """When an RM3100 in continuous mode measured, from STATUS polls or DRDY edges.
+
+    The chip has no timestamp. It measures X, Y, Z one after the other for
+    ``conversion_ns`` and then raises DRDY. Polled (no DRDY pin), the completion lies
+    between the last poll that saw STATUS clear and the one that saw it set, no earlier
+    than one period before: the middle of that interval, ± its half-width. On a DRDY
+    edge it is the edge's kernel time. Either way the sample is stamped half a
+    conversion before the completion, at the middle of the measurement. Polls run every
+    ``interval_ns`` in a window that opens shortly before the next completion is due;
+    the period estimate follows the chip's own clock (±7 %) from the completions seen.
+    """
+
+    __slots__ = (
+        "_first_in_window",
+        "_half_conv_ns",
+        "_interval_ns",
+        "_last_done_ns",
+        "_line",
+        "_margin_ns",
+        "_nominal_ns",
+        "_not_ready_ns",
+        "early_windows",
+        "last_t_ns",
+        "next_poll_ns",
+        "period_ns",
+        "polls",
+    )
+
+    def __init__(
+        self, period_ns: int, conversion_ns: int, interval_ns: int, now_ns: int, line: bool
+    ) -> None:
+        self._line = line
+        self._nominal_ns = period_ns
+        self.period_ns = float(period_ns)
+        self._half_conv_ns = conversion_ns // 2
+        self._interval_ns = interval_ns
+        self._not_ready_ns = now_ns
+        """Last time STATUS was seen clear (or the data were read, which clears it)."""
+        self._last_done_ns: int | None = None
+        self._margin_ns = max(2 * interval_ns, period_ns // 20)
+        self._first_in_window = True
+        self.next_poll_ns = now_ns + (3 * period_ns // 2 if line else interval_ns)
+        self.last_t_ns = -1
+        self.polls = 0
+        """STATUS checks made."""
+        self.early_windows = 0
+        """Windows whose first poll already found data (the window opened late)."""
+
+    def not_ready(self, now_ns: int) -> None:
+        self._not_ready_ns = now_ns
+        self._first_in_window = False
+        self.next_poll_ns = now_ns + (
+            3 * self._nominal_ns // 2 if self._line else self._interval_ns
+        )
+
+    def ready(self, now_ns: int) -> tuple[int, int]:
+        """STATUS set at ``now_ns``: (measurement time, its half-width), ns."""
+        if self._first_in_window:
+            self.early_windows += 1
+            self._margin_ns = min(2 * self._margin_ns, self._nominal_ns // 2)
+        lo = max(self._not_ready_ns, now_ns - round(self.period_ns))
+        return self._done((lo + now_ns) // 2, (now_ns - lo) // 2)
+
+    def edge(self, edge_ns: int) -> tuple[int, int]:
+        """Completion at a DRDY edge (or, after a missed edge, seen at ``edge_ns``)."""
+        return self._done(edge_ns, 0)
+
+    def _done(self, done_ns: int, sigma_ns: int) -> tuple[int, int]:
+        last = self._last_done_ns
+        if last is not None:
+            dt = done_ns - last
+            if 0.8 * self._nominal_ns < dt < 1.25 * self._nominal_ns:
+                self.period_ns += 0.05 * (dt - self.period_ns)
+        self._last_done_ns = done_ns
+        return done_ns - self._half_conv_ns, sigma_ns
+
+    def read_done(self, read_ns: int) -> None:
+        """The data were read at ``read_ns`` (DRDY cleared): schedule the next window."""
+        self._not_ready_ns = read_ns
+        self._first_in_window = True
+        if self._line:
+            self.next_poll_ns = read_ns + 3 * self._nominal_ns // 2
+            return
+        done = self._last_done_ns if self._last_done_ns is not None else read_ns
+        due = done + round(self.period_ns) - self._margin_ns
+        self.next_poll_ns = max(due, read_ns + self._interval_ns)
+
+
 class Rm3100:
     """RM3100 driver: probe, cycle count and rate, single and continuous measurements.
 
@@ -233,6 +322,8 @@ class Rm3100:
         self.gain_lsb_per_uT = gain_lsb_per_uT(CHIP.cc_default)
         self.tmrc = CHIP.tmrc_default
         self.continuous = False
+        self.timing = ContinuousTiming(1, 0, 1, 0, drdy is not None)
+        """Time-stamping state of continuous mode (replaced by ``start_continuous``)."""
 
     # -- byte link: command byte (STATUS comes back during it), then auto-increment --
 
@@ -366,11 +457,68 @@ class Rm3100:
         self.tmrc = tmrc
 
     def start_continuous(self) -> None:
-        """Measure X, Y, Z every TMRC interval (CMM 0x71); DRDY after each full set."""
+        """Measure X, Y, Z every TMRC interval (CMM 0x71); DRDY after each full set.
+
+        Then :meth:`poll` at :attr:`next_poll_ns` (and :meth:`on_edges` when the DRDY
+        line is readable) gives the time-stamped samples."""
         self._drain_edges()
         # CMM is never read back: reading it ends continuous mode.
         self._write_regs(REG_CMM, bytes((CMM_XYZ_START,)), "starting continuous mode")
         self.continuous = True
+        self.timing = ContinuousTiming(
+            round(NS_PER_S / self.rate_hz),
+            self.conversion_time_ns,
+            round(self.poll_interval_s * NS_PER_S),
+            self._clock_ns(),
+            self.drdy is not None,
+        )
+
+    @property
+    def next_poll_ns(self) -> int:
+        """When :meth:`poll` should next run (CLOCK_MONOTONIC ns): within the window before
+        a measurement is due (STATUS polling), or 1.5 periods after the last sample with a
+        DRDY line (a level that stays high after a missed edge never rises again)."""
+        return self.timing.next_poll_ns
+
+    def poll(self) -> MagSample | None:
+        """Check STATUS once; the sample, stamped at the middle of its measurement, if ready.
+
+        Without a DRDY line the completion lies between the last poll that saw STATUS
+        clear and this one (and no earlier than one period before): ``t_sigma_ns`` is the
+        half-width of that interval."""
+        now = self._clock_ns()
+        timing = self.timing
+        timing.polls += 1
+        if not self.data_ready():
+            timing.not_ready(now)
+            return None
+        if self.drdy is not None:
+            t_ns, sigma_ns = timing.edge(now)
+        else:
+            t_ns, sigma_ns = timing.ready(now)
+        return self._read_stamped(t_ns, sigma_ns)
+
+    def on_edges(self) -> MagSample | None:
+        """The DRDY line is readable: its edges, confirmed by STATUS, give the sample."""
+        assert self.drdy is not None
+        edges = self.drdy.read_events()
+        if not edges:
+            return None
+        self.stats.lost_edges += sum(e.lost for e in edges)
+        # STATUS confirms the edge, so a spurious edge cannot re-read old data.
+        if not self.data_ready():
+            return None
+        t_ns, sigma_ns = self.timing.edge(edges[-1].t_ns)
+        return self._read_stamped(t_ns, sigma_ns)
+
+    def _read_stamped(self, t_ns: int, sigma_ns: int) -> MagSample | None:
+        r = self.read_measurement()
+        self.timing.read_done(self._clock_ns())
+        if r is None:
+            return None
+        t_ns = max(t_ns, self.timing.last_t_ns + 1)
+        self.timing.last_t_ns = t_ns
+        return MagSample(t_ns=t_ns, mag_s_uT=r.mag_s_uT, t_sigma_ns=sigma_ns)
 
     def stop(self) -> None:
         """Stop continuous mode (CMM 0)."""

@@ -30,6 +30,7 @@ import numpy as np
 from numpy.linalg import _umath_linalg as _lapack  # gufuncs that accept out=
 
 from sinsd.nav import quat
+from sinsd.params import param, validate
 
 OMEGA = slice(0, 3)
 """State slots of the angular rate ω_b, rad/s."""
@@ -42,31 +43,64 @@ N_STATE = 7
 class ArticleEkfParams:
     """Noise settings of the article filter. ``None`` means: from the rest statistics."""
 
-    process_model: Literal["random_walk", "gauss_markov"] = "random_walk"
-    omega_tau_s: float = 1.0
-    """Correlation time of ω for the Gauss–Markov model, s."""
-    gyro_var_rad2_s2: float | None = None
-    """R for the gyro (per axis), (rad/s)²; default the AC RMS² at rest."""
-    omega_process: Literal["rate_walk", "article"] = "rate_walk"
-    """Q of ω: ``rate_walk`` from ``omega_rate_walk_rad_s_sqrt_s`` (rate-independent),
-    or ``article``: Q₀ = R₀, the gyro's AC RMS² at rest per step."""
-    omega_rate_walk_rad_s_sqrt_s: float = math.radians(50.0)
-    """Random walk of the true rate, rad/s/√s: how fast ω can change. The article's
-    Q₀ = R₀ makes ω lag the gyro in fast rotations (BROAD: 4.6° vs 4.5° mean)."""
-    obs_tilt_sigma_deg: float = 2.0
-    """Lower bound on the observation quaternion's tilt error, deg (1σ). Rest noise
-    alone would make the filter chase every linear acceleration."""
-    obs_heading_sigma_deg: float = 4.0
-    """Lower bound on the observation quaternion's heading error, deg (1σ)."""
-    unobserved_sigma_deg: float = 180.0
-    """Uncertainty given to what an observation does not observe (the heading of a
-    tilt-only observation), deg."""
-    quat_process_var: float = 1e-12
-    """Extra process noise on each quaternion component per step (numerical floor)."""
-    initial_attitude_sigma_deg: float = 5.0
-    """1σ of the initial attitude, deg."""
-    gyro_var_floor_rad2_s2: float = (0.1 * math.pi / 180.0) ** 2 / 12.0
-    """Smallest gyro variance used: the 16-bit output's quantisation (0.1 °/s LSB)."""
+    process_model: Literal["random_walk", "gauss_markov"] = param(
+        "random_walk",
+        doc="model of the angular rate state",
+        choices=("random_walk", "gauss_markov"),
+    )
+    omega_tau_s: float = param(1.0, unit="s", gt=0, doc="correlation time of ω (gauss_markov)")
+    gyro_noise_rad_s: float | None = param(
+        None, unit="rad/s", gt=0, doc="gyro noise 1σ per sample (R); unset: its AC RMS at rest"
+    )
+    omega_process: Literal["rate_walk", "article"] = param(
+        "rate_walk",
+        choices=("rate_walk", "article"),
+        doc="Q of ω: rate_walk (from omega_rate_walk, rate-independent) or article (Q₀ = R₀, "
+        "the gyro's AC RMS² at rest, per step)",
+    )
+    omega_rate_walk_rad_s_sqrt_s: float = param(
+        math.radians(50.0),
+        unit="rad/s/√s",
+        gt=0,
+        doc="how fast the true rate can change (the article's Q₀ = R₀ makes ω lag the gyro "
+        "in fast rotations)",
+    )
+    obs_tilt_sigma_rad: float = param(
+        math.radians(2.0),
+        unit="rad",
+        gt=0,
+        doc="lower bound of the observation's tilt error (1σ): rest noise alone would make "
+        "the filter chase every linear acceleration",
+    )
+    obs_heading_sigma_rad: float = param(
+        math.radians(4.0),
+        unit="rad",
+        gt=0,
+        doc="lower bound of the observation's heading error (1σ)",
+    )
+    unobserved_sigma_rad: float = param(
+        math.pi,
+        unit="rad",
+        gt=0,
+        config=False,
+        doc="uncertainty of what an observation does not observe (a tilt-only heading)",
+    )
+    quat_process_var: float = param(
+        1e-12, ge=0, config=False, doc="process noise on each quaternion component per step"
+    )
+    initial_attitude_sigma_rad: float = param(
+        math.radians(5.0), unit="rad", gt=0, doc="initial attitude 1σ"
+    )
+    gyro_var_floor_rad2_s2: float = param(
+        (0.1 * math.pi / 180.0) ** 2 / 12.0,
+        unit="(rad/s)²",
+        gt=0,
+        config=False,
+        doc="smallest gyro variance used: the 16-bit output's quantisation (0.1 °/s LSB)",
+    )
+
+    def __post_init__(self) -> None:
+        validate(self)
 
 
 class ArticleEkf:
@@ -122,8 +156,8 @@ class ArticleEkf:
         """Start from an aligned attitude; R and Q from the gyro's AC RMS² at rest."""
         p = self.params
         var = np.maximum(np.asarray(gyro_rest_var_rad2_s2, dtype=float), p.gyro_var_floor_rad2_s2)
-        if p.gyro_var_rad2_s2 is not None:
-            var[:] = p.gyro_var_rad2_s2
+        if p.gyro_noise_rad_s is not None:
+            var[:] = p.gyro_noise_rad_s**2
         self.gyro_var_rad2_s2[:] = var
         self._gyro_var_mean = float(np.mean(var))
         self.R_omega[:] = np.diag(var)
@@ -135,7 +169,7 @@ class ArticleEkf:
         self._x_q[:] = quat.normalize(np.asarray(q_nb, dtype=float))
         self.P[:] = 0.0
         self.P[OMEGA, OMEGA] = np.diag(var)
-        half = 0.5 * math.radians(p.initial_attitude_sigma_deg)
+        half = 0.5 * p.initial_attitude_sigma_rad
         self._P_qq[:] = np.eye(4) * half * half
 
     @property

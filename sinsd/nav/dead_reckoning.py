@@ -29,6 +29,7 @@ from sinsd.nav.drift import DriftEstimator, DriftParams
 from sinsd.nav.stationary import StationaryDetector, StationaryParams
 from sinsd.nav.strapdown import PositionUncertainty, Strapdown, UncertaintyParams
 from sinsd.nav.zupt import KinematicRules, RulesParams
+from sinsd.params import param, validate
 from sinsd.samples import NavFlags
 
 _ZERO3 = (0.0, 0.0, 0.0)
@@ -40,32 +41,39 @@ _VELOCITY_SET = int(NavFlags.ZUPT | NavFlags.DR_TURN | NavFlags.DR_VEL_ZEROED)
 class DeadReckoningParams:
     """Dead reckoning: integration, rest detection, rules, drift, uncertainty (SI units)."""
 
-    enabled: bool = True
-    integration: str = "trapezoid"
-    """``trapezoid`` (first-order hold) or ``zoh`` (zero-order hold, for comparison)."""
+    enabled: bool = param(
+        True,
+        doc="velocity and position from the IMU alone: they drift without bound unless the "
+        "vehicle stops now and then",
+    )
+    integration: str = param(
+        "trapezoid",
+        choices=strapdown.INTEGRATIONS,
+        doc="trapezoid (first-order hold) or zoh (zero-order hold, to compare)",
+    )
     rest: StationaryParams = field(default_factory=StationaryParams)
     rules: RulesParams = field(default_factory=RulesParams)
     drift: DriftParams = field(default_factory=DriftParams)
     uncertainty: UncertaintyParams = field(default_factory=UncertaintyParams)
-    gyro_only_moving: bool = False
-    """Keep the accelerometer out of the attitude while the vehicle translates (the
-    detector says moving and no turn in place is held): it measures the vehicle's
-    acceleration then, and every degree of tilt it pulls in becomes 0.17 m/s² of false
-    acceleration. The tilt is corrected at the next stop. For vehicles that stop often."""
-    gyro_only_max_s: float = 15.0
-    """Longest time the accelerometer is kept out, s; then it is used again."""
-    rest_tilt: bool = True
-    """At rest the accelerometer measures gravity alone: its tilt observation gets the
-    rest noise instead of the floor ``obs_tilt_sigma_deg`` (which is there for linear
-    acceleration), so the tilt settles on the apparent vertical within a rest."""
+    gyro_only_moving: bool = param(
+        False,
+        profile=True,
+        doc="keep the accelerometer out of the attitude while the vehicle translates: it "
+        "measures the vehicle's acceleration then, and each degree of tilt it pulls in is "
+        "0.17 m/s² of false acceleration; the tilt is corrected at the next stop",
+    )
+    gyro_only_max_s: float = param(
+        15.0, unit="s", gt=0, doc="longest stretch without the accelerometer"
+    )
+    rest_tilt: bool = param(
+        True,
+        profile=True,
+        doc="at rest the accelerometer's tilt observation gets its rest noise instead of "
+        "attitude.obs_tilt_sigma_deg (which is there for linear acceleration)",
+    )
 
     def __post_init__(self) -> None:
-        if self.integration not in strapdown.INTEGRATIONS:
-            raise ValueError(
-                f"integration {self.integration!r} is not one of {strapdown.INTEGRATIONS}"
-            )
-        if not (math.isfinite(self.gyro_only_max_s) and self.gyro_only_max_s > 0.0):
-            raise ValueError(f"gyro_only_max_s must be finite and > 0, got {self.gyro_only_max_s}")
+        validate(self)
 
 
 _RULE_SWITCHES = ("planar", "turns_after_stops", "const_acc", "const_vel", "clip")
@@ -74,13 +82,7 @@ PROFILE_KEYS = (*_RULE_SWITCHES, "gyro_only_moving", "rest_tilt", *_UNCERTAINTY)
 """What a profile sets: the vehicle rules, the attitude coupling, the error growth."""
 
 DR_PROFILES: dict[str, dict[str, bool | float]] = {
-    "generic": {
-        **dict.fromkeys(_RULE_SWITCHES, False),
-        "gyro_only_moving": False,
-        "rest_tilt": True,
-        "acc_offset_sigma_m_s2": 0.04,
-        "acc_offset_walk_m_s2_sqrt_s": 0.06,
-    },
+    "generic": {},
     "chair": {
         **dict.fromkeys(_RULE_SWITCHES, True),
         "const_vel": False,
@@ -90,18 +92,18 @@ DR_PROFILES: dict[str, dict[str, bool | float]] = {
         "acc_offset_walk_m_s2_sqrt_s": 0.0015,
     },
 }
-"""Presets. ``generic``: rest detection, ZUPT and drift removal, safe for any vehicle,
-and the tilt settled at every rest. ``chair``: the article's rules for a pushed chair
-or a slow wheeled robot on a floor (planar, turns only after stops, constant-
-acceleration limit, clipping), with the accelerometer kept out of the attitude while
-it moves; the tilt is then frozen at each start, and a smooth tilt at rest
-(``rest_tilt`` off) freezes with less noise than one that follows each sample. The
-article's constant-velocity limit stays off: it stops a vehicle that glides at a
-steady speed for longer than ``const_vel_s`` (the simulated chair glides up to 6 s).
-The error growth is what each profile shows on the simulated chair with the
-ADIS16470 (median normalised error about 1.2, as for a true 2-D Gaussian): with the
-accelerometer in the attitude while moving, the tilt follows the vehicle's
-acceleration and the offset is ten times larger."""
+"""Presets over the parameters' own defaults. ``generic`` (the defaults): rest
+detection, ZUPT and drift removal, safe for any vehicle, and the tilt settled at every
+rest. ``chair``: the article's rules for a pushed chair or a slow wheeled robot on a
+floor (planar, turns only after stops, constant-acceleration limit, clipping), with the
+accelerometer kept out of the attitude while it moves; the tilt is then frozen at each
+start, and a smooth tilt at rest (``rest_tilt`` off) freezes with less noise than one
+that follows each sample. The article's constant-velocity limit stays off: it stops a
+vehicle that glides at a steady speed for longer than ``const_vel_s`` (the simulated
+chair glides up to 6 s). The error growth is what each profile shows on the simulated
+chair with the ADIS16470 (median normalised error about 1.2, as for a true 2-D
+Gaussian): with the accelerometer in the attitude while moving, the tilt follows the
+vehicle's acceleration and the offset is ten times larger."""
 
 
 def dead_reckoning_profile(
@@ -118,10 +120,9 @@ def dead_reckoning_profile(
     base = base or DeadReckoningParams()
     return replace(
         base,
-        rules=replace(base.rules, **{k: on[k] for k in _RULE_SWITCHES}),
-        uncertainty=replace(base.uncertainty, **{k: on[k] for k in _UNCERTAINTY}),
-        gyro_only_moving=on["gyro_only_moving"],
-        rest_tilt=on["rest_tilt"],
+        rules=replace(base.rules, **{k: on[k] for k in _RULE_SWITCHES if k in on}),
+        uncertainty=replace(base.uncertainty, **{k: on[k] for k in _UNCERTAINTY if k in on}),
+        **{k: on[k] for k in ("gyro_only_moving", "rest_tilt") if k in on},
     )
 
 

@@ -26,26 +26,27 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+from sinsd.params import param, validate
+
 
 @dataclass(frozen=True, slots=True)
 class DriftParams:
     """Baseline drift estimator settings, SI units."""
 
-    enabled: bool = True
-    rest_delay_s: float = 0.5
-    """Age of the rest estimate in use, s: at least the stationary detector's lag."""
-    moving_tau_s: float = 10.0
-    """Time constant of learning from the zero-acceleration rule while moving, s."""
-    max_m_s2: float = 0.3
-    """Largest offset magnitude the estimate may reach, m/s²."""
+    enabled: bool = param(True, doc="remove the baseline drift of the projected acceleration")
+    rest_delay_s: float = param(
+        0.5,
+        unit="s",
+        ge=0,
+        doc="age of the rest's drift estimate in use: at least the stationary detector's lag",
+    )
+    moving_tau_s: float = param(
+        10.0, unit="s", gt=0, doc="time constant of learning from the const_acc rule while moving"
+    )
+    max_m_s2: float = param(0.3, unit="m/s²", gt=0, doc="largest drift estimate")
 
     def __post_init__(self) -> None:
-        for name in ("moving_tau_s", "max_m_s2"):
-            v = getattr(self, name)
-            if not (math.isfinite(v) and v > 0.0):
-                raise ValueError(f"DriftParams.{name} must be finite and > 0, got {v!r}")
-        if not (math.isfinite(self.rest_delay_s) and self.rest_delay_s >= 0.0):
-            raise ValueError(f"DriftParams.rest_delay_s must be >= 0, got {self.rest_delay_s!r}")
+        validate(self)
 
 
 class DriftEstimator:

@@ -16,22 +16,41 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+from sinsd.params import param, validate
+
 
 @dataclass(frozen=True, slots=True)
 class GatingParams:
     """Gate thresholds, SI units."""
 
-    acc_norm_tol_m_s2: float = 0.6
-    """Largest | |f| − g_ref | for the accelerometer to be used, m/s²."""
-    acc_dir_tol_rad: float = math.radians(20.0)
-    """Largest angle between f and the predicted vertical for the accelerometer, rad.
-    Catches linear acceleration that leaves |f| ≈ g (centripetal, sideways)."""
-    mag_norm_tol_uT: float = 4.0
-    """Largest | |m| − |m₀| | for the magnetometer to be used, µT."""
-    mag_dip_tol_rad: float = math.radians(4.0)
-    """Largest |dip − dip₀| for the magnetometer to be used, rad (needs the accelerometer)."""
-    recovery_s: float = 10.0
-    """After this long rejected without a break, re-learn the reference and accept, s."""
+    acc_norm_tol_m_s2: float = param(
+        0.6, unit="m/s²", gt=0, doc="accelerometer used while | |f| − g | is below this"
+    )
+    acc_dir_tol_rad: float = param(
+        math.radians(20.0),
+        unit="rad",
+        gt=0,
+        doc="and while f is within this angle of the predicted vertical (catches linear "
+        "acceleration that leaves |f| ≈ g: centripetal, sideways)",
+    )
+    mag_norm_tol_uT: float = param(
+        4.0, unit="µT", gt=0, doc="magnetometer used while | |m| − |m₀| | is below this"
+    )
+    mag_dip_tol_rad: float = param(
+        math.radians(4.0),
+        unit="rad",
+        gt=0,
+        doc="and while its dip angle is within this of the reference (needs the accelerometer)",
+    )
+    recovery_s: float = param(
+        10.0,
+        unit="s",
+        gt=0,
+        doc="a sensor rejected this long without a break is taken back, its reference re-learned",
+    )
+
+    def __post_init__(self) -> None:
+        validate(self)
 
 
 class NormGate:

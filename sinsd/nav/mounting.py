@@ -67,6 +67,17 @@ def from_matrix(rows: object) -> np.ndarray:
     return C
 
 
+def show(C: np.ndarray) -> str | list[list[float]]:
+    """C_bs as an alignment string where it is an axis permutation, else as rows."""
+    tokens = []
+    for row in np.asarray(C, dtype=float):
+        nz = np.flatnonzero(row)
+        if len(nz) != 1 or abs(row[nz[0]]) != 1.0:
+            return [[float(x) for x in r] for r in C]
+        tokens.append(("+" if row[nz[0]] > 0 else "-") + "XYZ"[nz[0]])
+    return "".join(tokens)
+
+
 def parse(value: object) -> np.ndarray:
     """C_bs from either form."""
     if isinstance(value, str):

@@ -1,8 +1,9 @@
 """Per-sample composition: alignment, attitude filter, gating, multi-rate input.
 
 Feed it magnetometer samples with ``push_mag`` and IMU samples with
-``step_imu``, each with its own ``t_ns``, in time order per stream. One
-``NavSolution`` comes out per IMU sample, overwritten in place.
+``step_imu`` (``MagSample``, ``ImuSample``, each with its own ``t_ns``), in time
+order per stream: ``sinsd.pipeline`` checks order and gaps. One ``NavSolution``
+comes out per IMU sample, overwritten in place.
 
 1. Initial static alignment averages the first rest (at least ``align_min_s``,
    at most ``align_max_s``, ended by the first motion): the mean specific force
@@ -37,57 +38,85 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from sinsd.conventions import NAV_FRAMES
-from sinsd.nav import quat
+from sinsd.nav import mounting, quat
 from sinsd.nav.attitude_ekf import ArticleEkf, ArticleEkfParams
 from sinsd.nav.dead_reckoning import DeadReckoning, DeadReckoningParams
 from sinsd.nav.gating import GatingParams, SensorGating, dip_angle_rad
 from sinsd.nav.wahba import GaussNewtonWahba, WahbaParams, solve_svd
-from sinsd.samples import NavFlags, NavSolution
+from sinsd.params import ParamError, param, validate
+from sinsd.samples import ImuSample, MagSample, NavFlags, NavSolution
 
 _EYE3 = np.eye(3)
 _EYE3.flags.writeable = False
+
+
+FILTERS = {"article": ArticleEkf}
+"""Attitude filters by ``[attitude] filter`` name; each has initialise/predict/update."""
 
 
 @dataclass(frozen=True, slots=True, eq=False)
 class NavigatorParams:
     """Everything the navigator needs, SI units; built by ``sinsd.config``."""
 
-    frame: str = "enu"
-    """Nav frame: ``enu``, ``ned`` or ``initial``."""
-    filter: str = "article"
-    C_bs_imu: np.ndarray = field(default_factory=lambda: _EYE3)
-    """IMU chip axes → body."""
-    C_bs_mag: np.ndarray = field(default_factory=lambda: _EYE3)
-    """Magnetometer chip axes → body."""
-    mag_hard_iron_uT: np.ndarray = field(default_factory=lambda: np.zeros(3))
-    mag_soft_iron: np.ndarray = field(default_factory=lambda: _EYE3)
-    """Calibration m_cal = soft_iron · (m_raw − hard_iron), chip axes."""
-    align_min_s: float = 1.0
-    """Shortest rest accepted for the initial alignment, s."""
-    align_max_s: float = 30.0
-    """Alignment ends after this long at rest, s."""
-    align_gyro_tol_rad_s: float = 0.05
-    """Motion during alignment: a gyro axis this far from its running mean, rad/s."""
-    align_acc_tol_m_s2: float = 0.5
-    """Motion during alignment: specific force this far from its running mean, m/s²."""
-    mag_max_age_s: float = 0.05
-    """A magnetometer sample older than this at its IMU step is dropped, s."""
-    time_gap_factor: float = 3.0
-    """An IMU interval this many nominal periods long is flagged as missed input."""
+    frame: str = param(
+        "enu",
+        choices=NAV_FRAMES,
+        doc="nav frame: enu (REP-103, north = magnetic north), ned, or initial (the body "
+        "frame at the end of the initial rest)",
+    )
+    filter: str = param("article", choices=tuple(FILTERS), doc="attitude estimator")
+    C_bs_imu: np.ndarray = param(
+        factory=lambda: _EYE3,
+        parse=mounting.parse,
+        show=mounting.show,
+        doc='IMU chip axes for body x, y, z (FLU): an axis string such as "+X-Y-Z" or a '
+        "3×3 matrix C_bs",
+    )
+    C_bs_mag: np.ndarray = param(
+        factory=lambda: _EYE3,
+        parse=mounting.parse,
+        show=mounting.show,
+        doc="magnetometer chip axes for body x, y, z: an axis string or a 3×3 matrix C_bs",
+    )
+    mag_hard_iron_uT: np.ndarray = param(
+        factory=lambda: np.zeros(3),
+        unit="µT",
+        config=False,
+        doc="calibration m_cal = soft_iron · (m_raw − hard_iron), chip axes",
+    )
+    mag_soft_iron: np.ndarray = param(
+        factory=lambda: _EYE3, config=False, doc="calibration soft iron, chip axes"
+    )
+    align_min_s: float = param(
+        1.0, unit="s", gt=0, doc="shortest initial rest accepted for the alignment"
+    )
+    align_max_s: float = param(
+        30.0, unit="s", gt=0, doc="alignment ends after this long at rest; READY=1 follows"
+    )
+    align_gyro_tol_rad_s: float = param(
+        math.radians(2.9),
+        unit="rad/s",
+        gt=0,
+        doc="a gyro axis this far from its running mean is motion during the alignment",
+    )
+    align_acc_tol_m_s2: float = param(
+        0.5,
+        unit="m/s²",
+        gt=0,
+        doc="specific force this far from its running mean is motion during the alignment",
+    )
+    mag_max_age_s: float = param(
+        0.05, unit="s", gt=0, doc="a field sample older than this at its IMU step is dropped"
+    )
     ekf: ArticleEkfParams = field(default_factory=ArticleEkfParams)
     gating: GatingParams = field(default_factory=GatingParams)
     wahba: WahbaParams = field(default_factory=WahbaParams)
     dead_reckoning: DeadReckoningParams = field(default_factory=DeadReckoningParams)
 
     def __post_init__(self) -> None:
-        if self.frame not in NAV_FRAMES:
-            raise ValueError(f"nav frame {self.frame!r} is not one of {NAV_FRAMES}")
-        if self.filter not in FILTERS:
-            raise ValueError(f"attitude filter {self.filter!r} is not one of {tuple(FILTERS)}")
-
-
-FILTERS = {"article": ArticleEkf}
-"""Attitude filters by ``[attitude] filter`` name; each has initialise/predict/update."""
+        validate(self)
+        if self.align_min_s > self.align_max_s:
+            raise ParamError("NavigatorParams: align_min_s must not exceed align_max_s")
 
 
 @dataclass(slots=True)
@@ -102,10 +131,6 @@ class NavCounters:
     """Magnetometer samples replaced by a newer one before any IMU step used them."""
     acc_rejected: int = 0
     mag_rejected: int = 0
-    imu_out_of_order: int = 0
-    """IMU samples dropped because their time did not increase."""
-    mag_out_of_order: int = 0
-    time_gaps: int = 0
     alignment_restarts: int = 0
     wahba_fallbacks: int = 0
     rests: int = 0
@@ -168,7 +193,7 @@ class Navigator:
         self._gyro_bias = np.zeros(3)
         self._mag_t_ns = 0
         self._mag_pending = False
-        self._last_mag_t_ns = -1
+        self._missed = False
         self._age_limit_ns = int(params.mag_max_age_s * 1e9)
         self._t_prev_ns = -1
         self._nominal_dt_s = 0.0
@@ -210,37 +235,37 @@ class Navigator:
         self.solution.p_var_m2[:] = 0.0
         self.solution.flags = NavFlags.NONE
 
-    def push_mag(self, t_ns: int, mag_s_uT: object) -> None:
-        """Queue one raw magnetometer sample (chip axes, µT) for the IMU step it belongs to."""
-        if t_ns <= self._last_mag_t_ns:
-            self.counters.mag_out_of_order += 1
-            return
-        self._last_mag_t_ns = t_ns
+    def push_mag(self, s: MagSample) -> None:
+        """Queue one raw magnetometer sample (chip axes, µT) for the IMU step it belongs to.
+
+        Samples come in time order (``sinsd.pipeline`` sees to it)."""
         if self._mag_pending:
             self.counters.mag_superseded += 1
         m = self._m_tmp
-        m[0], m[1], m[2] = mag_s_uT[0], mag_s_uT[1], mag_s_uT[2]
+        v = s.mag_s_uT
+        m[0], m[1], m[2] = v[0], v[1], v[2]
         np.subtract(m, self._hard_iron, out=m)
         np.matmul(self._soft_iron, m, out=self._m_cal)
         np.matmul(self._C_bs_mag, self._m_cal, out=self._m_b)
-        self._mag_t_ns = t_ns
+        self._mag_t_ns = s.t_ns
         self._mag_pending = True
 
-    def step_imu(self, t_ns: int, omega_s_rad_s: object, f_s_m_s2: object) -> NavSolution | None:
-        """One IMU sample (chip axes, rad/s and m/s²) → the solution at t_ns.
+    def step_imu(self, s: ImuSample) -> NavSolution:
+        """One IMU sample (chip axes, rad/s and m/s²) → the solution at its ``t_ns``.
 
-        Returns None (and counts it) when t_ns does not increase.
+        Samples come with increasing ``t_ns`` (``sinsd.pipeline`` sees to it); ``s.missed``
+        > 0 says samples were lost before this one (flagged MISSED_INPUT).
         """
-        if t_ns <= self._t_prev_ns:
-            self.counters.imu_out_of_order += 1
-            return None
+        t_ns = s.t_ns
         v = self._in
-        v[0], v[1], v[2] = omega_s_rad_s[0], omega_s_rad_s[1], omega_s_rad_s[2]
+        w, f = s.omega_s_rad_s, s.f_s_m_s2
+        v[0], v[1], v[2] = w[0], w[1], w[2]
         np.matmul(self._C_bs_imu, v, out=self._omega_b)
-        v[0], v[1], v[2] = f_s_m_s2[0], f_s_m_s2[1], f_s_m_s2[2]
+        v[0], v[1], v[2] = f[0], f[1], f[2]
         np.matmul(self._C_bs_imu, v, out=self._f_b)
         dt_ns = t_ns - self._t_prev_ns if self._t_prev_ns >= 0 else 0
         self._t_prev_ns = t_ns
+        self._missed = s.missed > 0
         self.counters.imu_steps += 1
         sol = self.solution
         sol.t_ns = t_ns
@@ -354,11 +379,9 @@ class Navigator:
         self.filter.initialise(q0, np.zeros(3), gyro_var)
         # Observation noise: rest AC RMS² mapped to angles, floored (see ArticleEkfParams).
         e = p.ekf
-        tilt_var = max(
-            math.radians(e.obs_tilt_sigma_deg) ** 2, float(np.sum(f_var)) * (2.0 / 3.0) / (g * g)
-        )
+        tilt_var = max(e.obs_tilt_sigma_rad**2, float(np.sum(f_var)) * (2.0 / 3.0) / (g * g))
         head_var = max(
-            math.radians(e.obs_heading_sigma_deg) ** 2,
+            e.obs_heading_sigma_rad**2,
             float(np.sum(m_var)) * (2.0 / 3.0) / max(m_h * m_h, 1e-12),
         )
         self._tilt_var = tilt_var
@@ -367,7 +390,7 @@ class Navigator:
             math.radians(0.01) ** 2, float(np.sum(f_var)) * (2.0 / 3.0) / (g * g)
         )
         self._head_var = head_var
-        self._free_var = math.radians(e.unobserved_sigma_deg) ** 2
+        self._free_var = e.unobserved_sigma_rad**2
         self._tan2_dip = math.tan(dip0) ** 2 if has_mag else 0.0
         self._aligned = True
         if self._dr:
@@ -390,8 +413,7 @@ class Navigator:
         flags = NavFlags.ALIGNED
         if dt_s <= 0.0:
             dt_s = self._nominal_dt_s
-        elif dt_s > p.time_gap_factor * self._nominal_dt_s:
-            c.time_gaps += 1
+        if self._missed:
             flags |= NavFlags.MISSED_INPUT
         at_rest = withhold_acc = False
         if self._dr:

@@ -34,6 +34,7 @@ import math
 from dataclasses import dataclass
 
 from sinsd.conventions import DEG
+from sinsd.params import ParamError, param, validate
 
 _FIELDS = 8
 """Ring slots per sample: ω (3), |ω|², f − f_ref (3), |f − f_ref|²."""
@@ -43,34 +44,40 @@ _FIELDS = 8
 class StationaryParams:
     """Stationary detector settings, SI units."""
 
-    window_s: float = 0.25
-    """Length of the sliding window, s; also the shortest rest that is detected."""
-    rest_factor: float = 1.25
-    """A rest begins with every statistic below this many times its rest RMS."""
-    motion_factor: float = 1.5
-    """A rest ends with one statistic above this many times its rest RMS."""
-    gyro_floor_rad_s: float = 0.1 * DEG
-    """Lowest gyro threshold (RMS of |ω − b|), rad/s: about one 16-bit ADIS16470 LSB."""
-    acc_floor_m_s2: float = 0.01
-    """Lowest specific-force threshold (window std, norm deviation, shift), m/s²."""
-    max_rate_hz: float = 4000.0
-    """Highest IMU rate the window is sized for, Hz; above it the window is shorter."""
+    window_s: float = param(
+        0.25, unit="s", gt=0, doc="length of the sliding window; also the shortest rest detected"
+    )
+    enter_factor: float = param(
+        1.25,
+        gt=0,
+        doc="a rest begins with every detector statistic below this × its RMS at the initial rest",
+    )
+    exit_factor: float = param(
+        1.5, gt=0, doc="a rest ends with one statistic above this × its rest RMS"
+    )
+    gyro_floor_rad_s: float = param(
+        0.1 * DEG,
+        unit="rad/s",
+        gt=0,
+        doc="lowest gyro threshold (RMS of |ω − b|): about one 16-bit ADIS16470 LSB",
+    )
+    acc_floor_m_s2: float = param(
+        0.01, unit="m/s²", gt=0, doc="lowest specific-force threshold (std, norm deviation, shift)"
+    )
+    max_rate_hz: float = param(
+        4000.0,
+        unit="Hz",
+        gt=0,
+        config=False,
+        doc="highest IMU rate the window is sized for; above it the window is shorter",
+    )
 
     def __post_init__(self) -> None:
-        for name in (
-            "window_s",
-            "rest_factor",
-            "motion_factor",
-            "gyro_floor_rad_s",
-            "acc_floor_m_s2",
-        ):
-            v = getattr(self, name)
-            if not (math.isfinite(v) and v > 0.0):
-                raise ValueError(f"StationaryParams.{name} must be finite and > 0, got {v!r}")
-        if self.rest_factor > self.motion_factor:
-            raise ValueError("StationaryParams: rest_factor must not exceed motion_factor")
+        validate(self)
+        if self.enter_factor > self.exit_factor:
+            raise ParamError("StationaryParams: enter_factor must not exceed exit_factor")
         if not self.max_rate_hz * self.window_s >= 2.0:
-            raise ValueError("StationaryParams: max_rate_hz · window_s must be at least 2")
+            raise ParamError("StationaryParams: max_rate_hz · window_s must be at least 2")
 
 
 class StationaryDetector:
@@ -168,10 +175,10 @@ class StationaryDetector:
         p = self.params
         g = math.sqrt(max(gyro_ms_rad2_s2, 0.0))
         a = self._acc_rest_std_m_s2 = math.sqrt(max(acc_var_m2_s4, 0.0))
-        self.gyro_tol_rad_s = max(p.gyro_floor_rad_s, p.motion_factor * g)
-        self.gyro_rest_tol_rad_s = max(p.gyro_floor_rad_s, p.rest_factor * g)
-        self.acc_tol_m_s2 = max(p.acc_floor_m_s2, p.motion_factor * a)
-        self.acc_rest_tol_m_s2 = max(p.acc_floor_m_s2, p.rest_factor * a)
+        self.gyro_tol_rad_s = max(p.gyro_floor_rad_s, p.exit_factor * g)
+        self.gyro_rest_tol_rad_s = max(p.gyro_floor_rad_s, p.enter_factor * g)
+        self.acc_tol_m_s2 = max(p.acc_floor_m_s2, p.exit_factor * a)
+        self.acc_rest_tol_m_s2 = max(p.acc_floor_m_s2, p.enter_factor * a)
 
     def update(self, t_ns: int, omega_b_rad_s: object, f_b_m_s2: object) -> bool:
         """Add one IMU sample (body axes, rad/s and m/s²); True while at rest."""
@@ -290,7 +297,7 @@ class StationaryDetector:
             j = 3 * oldest_slot
             ex, ey, ez = mx - means[j], my - means[j + 1], mz - means[j + 2]
             self.acc_shift_m_s2 = math.sqrt(ex * ex + ey * ey + ez * ez)
-            if self.acc_shift_m_s2 > max(p.acc_floor_m_s2, p.rest_factor * se):
+            if self.acc_shift_m_s2 > max(p.acc_floor_m_s2, p.enter_factor * se):
                 return
             # Its reference is this window's mean.
             rs[0], rs[1], rs[2] = s[4], s[5], s[6]
@@ -300,7 +307,7 @@ class StationaryDetector:
         k = 1.0 / self._rest_n
         ex, ey, ez = mx - rs[0] * k, my - rs[1] * k, mz - rs[2] * k
         self.acc_shift_m_s2 = math.sqrt(ex * ex + ey * ey + ez * ez)
-        if self.acc_shift_m_s2 > max(p.acc_floor_m_s2, p.motion_factor * se):
+        if self.acc_shift_m_s2 > max(p.acc_floor_m_s2, p.exit_factor * se):
             self.at_rest = False
             self._end_rest()
             return

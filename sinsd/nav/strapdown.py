@@ -27,8 +27,9 @@ an IMU observes position. With no rests it grows like t⁴ without bound.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
+
+from sinsd.params import param, validate
 
 INTEGRATIONS = ("trapezoid", "zoh")
 
@@ -107,16 +108,23 @@ class Strapdown:
 class UncertaintyParams:
     """Error growth of dead reckoning per nav axis, SI units."""
 
-    acc_offset_sigma_m_s2: float = 0.04
-    """Acceleration offset left after learning it at rest, m/s² (1σ)."""
-    acc_offset_walk_m_s2_sqrt_s: float = 0.06
-    """How fast the offset wanders while moving (tilt errors, turns), m/s²/√s."""
+    acc_offset_sigma_m_s2: float = param(
+        0.04,
+        unit="m/s²",
+        ge=0,
+        profile=True,
+        doc="position uncertainty: acceleration offset left after a rest (1σ)",
+    )
+    acc_offset_walk_m_s2_sqrt_s: float = param(
+        0.06,
+        unit="m/s²/√s",
+        ge=0,
+        profile=True,
+        doc="position uncertainty: how fast that offset wanders while moving (tilt errors, turns)",
+    )
 
     def __post_init__(self) -> None:
-        for name in ("acc_offset_sigma_m_s2", "acc_offset_walk_m_s2_sqrt_s"):
-            v = getattr(self, name)
-            if not (math.isfinite(v) and v >= 0.0):
-                raise ValueError(f"UncertaintyParams.{name} must be finite and >= 0, got {v!r}")
+        validate(self)
 
 
 class PositionUncertainty:

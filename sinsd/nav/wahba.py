@@ -21,23 +21,34 @@ from dataclasses import dataclass
 import numpy as np
 
 from sinsd.nav import quat
+from sinsd.params import param, validate
 
 
 @dataclass(frozen=True, slots=True)
 class WahbaParams:
     """Weights and stopping rule of the observation fit."""
 
-    acc_weight: float = 1.0
-    """Weight of the specific-force direction (unitless)."""
-    mag_weight: float = 0.1
-    """Weight of the field direction; small so the field sets heading, not tilt."""
-    max_iterations: int = 10
-    """Gauss–Newton iterations before falling back to the closed form."""
-    tol_rad: float = 1e-9
-    """Stop when the Gauss–Newton step is smaller than this (rad)."""
-    accept_rad: float = 1e-6
-    """After max_iterations, accept if the last step is below this (rad); else fall back.
-    Inconsistent vector pairs make Gauss–Newton converge linearly, not quadratically."""
+    acc_weight: float = param(1.0, gt=0, doc="weight of the gravity direction in the fit")
+    mag_weight: float = param(
+        0.1, gt=0, doc="weight of the field direction in the fit (small: the field sets heading)"
+    )
+    max_iterations: int = param(
+        10, ge=1, config=False, doc="Gauss–Newton iterations before the closed-form fallback"
+    )
+    tol_rad: float = param(
+        1e-9, unit="rad", gt=0, config=False, doc="stop when the Gauss–Newton step is this small"
+    )
+    accept_rad: float = param(
+        1e-6,
+        unit="rad",
+        gt=0,
+        config=False,
+        doc="after max_iterations, accept if the last step is below this, else fall back "
+        "(inconsistent vector pairs make Gauss–Newton converge linearly)",
+    )
+
+    def __post_init__(self) -> None:
+        validate(self)
 
 
 def solve_svd(r_n: np.ndarray, b_b: np.ndarray, weights: np.ndarray) -> np.ndarray:

@@ -42,6 +42,7 @@ from dataclasses import dataclass
 
 from sinsd.conventions import DEG
 from sinsd.nav.strapdown import Strapdown
+from sinsd.params import param, validate
 from sinsd.samples import NavFlags
 
 _ZUPT = int(NavFlags.ZUPT)
@@ -56,52 +57,54 @@ _VEL_ZEROED = int(NavFlags.DR_VEL_ZEROED) | _RULE
 class RulesParams:
     """Switches and thresholds of the zero-velocity update and the kinematic rules."""
 
-    zupt: bool = True
-    """Zero acceleration and velocity while the stationary detector says rest."""
-    planar: bool = False
-    """No vertical motion in dead reckoning."""
-    turns_after_stops: bool = False
-    turn_rate_rad_s: float = 5.0 * DEG
-    """Rotation rate about the vertical that counts as turning, rad/s."""
-    turn_onset_s: float = 0.5
-    """A rotation starting this soon after a stop is a turn in place, s."""
-    turn_settle_s: float = 0.5
-    """The turn hold lasts this long after the rate falls below the threshold, s."""
-    const_acc: bool = False
-    const_acc_s: float = 0.5
-    """Longest time the acceleration can stay constant while moving, s."""
-    const_acc_tol_m_s2: float = 0.01
-    """Band within which the (low-passed) acceleration counts as constant, m/s²."""
-    const_acc_max_m_s2: float = 0.05
-    """Only an acceleration this small can be a residual offset, m/s²."""
-    const_acc_lowpass_s: float = 0.1
-    """Time constant of the low-pass the constancy is judged on, s."""
-    const_vel: bool = False
-    const_vel_s: float = 2.0
-    """Longest time the velocity can stay constant while moving, s."""
-    const_vel_tol_m_s: float = 0.01
-    """Band within which the velocity (from the measured acceleration) counts as
-    constant, m/s."""
-    clip: bool = False
-    clip_acc_m_s2: float = 1.0
-    """Largest acceleration of the vehicle, m/s²."""
+    zupt: bool = param(True, doc="zero acceleration and velocity while at rest")
+    planar: bool = param(
+        False, profile=True, doc="no vertical motion in dead reckoning (attitude stays 3-D)"
+    )
+    turns_after_stops: bool = param(
+        False,
+        profile=True,
+        doc="a rotation starting at a stop is a turn in place: no translation",
+    )
+    turn_rate_rad_s: float = param(
+        5.0 * DEG, unit="rad/s", gt=0, doc="rotation rate about the vertical that is a turn"
+    )
+    turn_onset_s: float = param(
+        0.5, unit="s", gt=0, doc="a turn in place starts at most this long after a stop"
+    )
+    turn_settle_s: float = param(
+        0.5, unit="s", gt=0, doc="the turn hold lasts this long after the rotation"
+    )
+    const_acc: bool = param(
+        False,
+        profile=True,
+        doc="acceleration constant longer than const_acc_s while moving is offset: zero it",
+    )
+    const_acc_s: float = param(0.5, unit="s", gt=0, doc="longest constant acceleration")
+    const_acc_tol_m_s2: float = param(
+        0.01, unit="m/s²", gt=0, doc="band within which the (low-passed) acceleration is constant"
+    )
+    const_acc_max_m_s2: float = param(
+        0.05, unit="m/s²", gt=0, doc="only an acceleration this small is taken for offset"
+    )
+    const_acc_lowpass_s: float = param(
+        0.1, unit="s", gt=0, doc="time constant of the low-pass the constancy is judged on"
+    )
+    const_vel: bool = param(
+        False,
+        profile=True,
+        doc="velocity constant longer than const_vel_s means a stop: zero it (off for "
+        "vehicles that glide)",
+    )
+    const_vel_s: float = param(2.0, unit="s", gt=0, doc="longest constant velocity")
+    const_vel_tol_m_s: float = param(
+        0.01, unit="m/s", gt=0, doc="band within which the velocity is constant"
+    )
+    clip: bool = param(False, profile=True, doc="clip the acceleration to clip_acc_m_s2")
+    clip_acc_m_s2: float = param(1.0, unit="m/s²", gt=0, doc="largest acceleration of the vehicle")
 
     def __post_init__(self) -> None:
-        for name in (
-            "turn_rate_rad_s",
-            "turn_onset_s",
-            "turn_settle_s",
-            "const_acc_s",
-            "const_acc_tol_m_s2",
-            "const_acc_max_m_s2",
-            "const_acc_lowpass_s",
-            "const_vel_s",
-            "const_vel_tol_m_s",
-            "clip_acc_m_s2",
-        ):
-            v = getattr(self, name)
-            if not (math.isfinite(v) and v > 0.0):
-                raise ValueError(f"RulesParams.{name} must be finite and > 0, got {v!r}")
+        validate(self)
 
 
 class KinematicRules:

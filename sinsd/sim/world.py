@@ -657,6 +657,12 @@ class World:
         clock._set(max(clock.now_ns(), deadline_ns))
         return until() if until is not None else False
 
+    @property
+    def thread_native_id(self) -> int | None:
+        """The real-time thread's native id while it runs (for status and ``top -H``)."""
+        t = self._thread
+        return None if t is None else t.native_id
+
     def start(self) -> None:
         """Real-time mode: start the thread that performs events as their time comes."""
         if not self.realtime:

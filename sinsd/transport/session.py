@@ -27,6 +27,8 @@ from typing import Any, Final
 
 import zenoh
 
+from sinsd.conventions import DEFAULT_ENDPOINT
+
 __all__ = [
     "DEFAULT_ENDPOINT",
     "QUERYABLES",
@@ -44,9 +46,6 @@ __all__ = [
     "zenoh_config",
 ]
 
-DEFAULT_ENDPOINT: Final = "tcp/127.0.0.1:7447"
-"""Where the daemon listens and every sinsd client connects by default."""
-
 QUERYABLES: Final = ("status", "config", "calibration", "reset")
 
 
@@ -58,12 +57,13 @@ class TransportError(RuntimeError):
 class ZenohSettings:
     """What sinsd sets in a Zenoh session's configuration (everything else: Zenoh's defaults)."""
 
-    mode: str = "peer"
+    mode: str
     """``peer`` or ``client`` (``router`` is zenohd's job)."""
-    listen: tuple[str, ...] = (DEFAULT_ENDPOINT,)
-    connect: tuple[str, ...] = ()
+    listen: tuple[str, ...]
+    connect: tuple[str, ...]
     multicast_scouting: bool = False
-    """UDP multicast discovery on 224.0.0.224:7446 (off: endpoints are explicit)."""
+    """UDP multicast discovery on 224.0.0.224:7446 (off: endpoints are explicit). The
+    daemon's values come from ``[zenoh]`` (``sinsd.config.ZenohConfig``)."""
 
     @classmethod
     def for_client(cls, connect: str | Sequence[str] | None = None) -> ZenohSettings:

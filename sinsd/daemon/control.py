@@ -1,0 +1,171 @@
+"""Control of a running daemon: configuration layers, calibration, and what Zenoh may set.
+
+Layers, each later one winning: the configuration file; overrides set over Zenoh
+(``overrides.toml`` in the state directory); the calibration set over Zenoh
+(``magcal.toml`` there), else the file's ``[magnetometer] calibration``, else (simulated
+world) its ideal calibration. Sets are validated like a file and persisted before they
+are applied.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import tomllib
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any, Final
+
+from sinsd import config
+from sinsd.config import Config, ConfigError
+
+__all__ = ["MAGCAL_FILE", "OVERRIDES_FILE", "Settings"]
+
+log = logging.getLogger("sinsd")
+
+OVERRIDES_FILE: Final = "overrides.toml"
+MAGCAL_FILE: Final = "magcal.toml"
+
+
+def _atomic_write(path: Path, text: str) -> None:
+    tmp = path.with_name(f".{path.name}.tmp")
+    tmp.write_text(text, encoding="utf-8")
+    os.replace(tmp, path)
+
+
+def parse_document(text: str, what: str) -> dict[str, Any]:
+    """A JSON object or a TOML document (whichever the text is)."""
+    try:
+        doc = json.loads(text)
+    except json.JSONDecodeError:
+        try:
+            doc = tomllib.loads(text)
+        except tomllib.TOMLDecodeError as exc:
+            raise ConfigError(f"{what}: neither a JSON object nor TOML: {exc}") from None
+    if not isinstance(doc, dict):
+        raise ConfigError(f"{what}: expected an object of sections, got {type(doc).__name__}")
+    return doc
+
+
+class Settings:
+    """The daemon's effective configuration and where each part came from.
+
+    ``ideal`` is the simulated world's (soft iron, hard iron), used when no calibration is
+    configured; a calibration set against the simulated world lives apart
+    (``<state>/sim``) so that it can never reach real hardware.
+    """
+
+    def __init__(
+        self,
+        config_path: str | None,
+        *,
+        sim: bool,
+        environ: Mapping[str, str] | None = None,
+    ) -> None:
+        self.config_path = config_path
+        base = config.load(config_path)
+        state = config.state_directory(base, environ)
+        self.state_dir = state / "sim" if sim else state
+        self.sim = sim
+        self.overrides: dict[str, dict[str, Any]] = {}
+        path = self.state_dir / OVERRIDES_FILE
+        if path.exists():
+            self.overrides = config.read_toml(path)
+            bad = [s for s in self.overrides if s in config.RESTART_SECTIONS]
+            if bad:
+                raise ConfigError(
+                    f"{path}: sections {', '.join(bad)} cannot be overridden at run time; "
+                    "set them in the configuration file"
+                )
+            log.info("configuration overrides from %s", path)
+        self.ideal: tuple[Any, Any] | None = None
+        self.cfg = self._effective(
+            config.load_with_overrides(config_path, self.overrides, str(path))
+        )
+
+    def _effective(self, cfg: Config) -> Config:
+        """``cfg`` with the calibration that wins; sets :attr:`calibration_source`."""
+        persisted = self.state_dir / MAGCAL_FILE
+        if persisted.exists():
+            cal = config.load_magcal(persisted)
+            self.calibration_source = f"set over zenoh ({persisted})"
+            return config.with_calibration(cfg, cal.hard_iron_uT, cal.soft_iron)
+        if cfg.presets.calibration:
+            self.calibration_source = f"configuration ({cfg.presets.calibration})"
+            return cfg
+        if self.ideal is not None:
+            soft, hard = self.ideal
+            self.calibration_source = "the simulated world's ideal calibration"
+            return config.with_calibration(cfg, hard, soft)
+        self.calibration_source = "none (uncalibrated)"
+        return cfg
+
+    def use_ideal_calibration(self, ideal: tuple[Any, Any] | None) -> None:
+        """The simulated world's calibration, for when none is configured."""
+        self.ideal = ideal
+        self.cfg = self._effective(self.cfg)
+
+    # -- what Zenoh may set --
+
+    def set_config(self, text: str) -> Config:
+        """Validate and persist overrides (JSON or TOML ``{section: {key: value}}``)."""
+        doc = parse_document(text, "config")
+        restart = [s for s in doc if s in config.RESTART_SECTIONS]
+        if restart:
+            raise ConfigError(
+                f"config: [{'], ['.join(restart)}] cannot change at run time: edit "
+                f"{self.cfg.source} and restart sinsd"
+            )
+        if "calibration" in doc.get("magnetometer", {}):
+            raise ConfigError("config: set the calibration through the calibration queryable")
+        merged = config.merge_overrides(self.overrides, doc)
+        cfg = self._effective(config.load_with_overrides(self.config_path, merged, "config"))
+        self.state_dir.mkdir(parents=True, exist_ok=True)
+        _atomic_write(
+            self.state_dir / OVERRIDES_FILE,
+            config.dump_toml(merged, "sinsd configuration overrides, set over zenoh"),
+        )
+        self.overrides = merged
+        self.cfg = cfg
+        return cfg
+
+    def set_calibration(self, text: str) -> Config:
+        """Validate and persist a calibration (``hard_iron_uT`` and ``soft_iron``)."""
+        doc = parse_document(text, "calibration")
+        table = doc.get("magnetometer", doc)
+        if not isinstance(table, dict):
+            raise ConfigError("calibration: expected an object with hard_iron_uT and soft_iron")
+        self.state_dir.mkdir(parents=True, exist_ok=True)
+        path = self.state_dir / MAGCAL_FILE
+        tmp = path.with_name(f".{path.name}.new")
+        try:
+            tmp.write_text(
+                config.dump_toml({"magnetometer": table}, "set over zenoh"), encoding="utf-8"
+            )
+            config.load_magcal(tmp)  # the file format's own validation
+        except ConfigError as exc:
+            tmp.unlink(missing_ok=True)
+            raise ConfigError(str(exc).replace(str(tmp), "calibration")) from None
+        os.replace(tmp, path)
+        self.cfg = self._effective(self.cfg)
+        return self.cfg
+
+    # -- what Zenoh may read --
+
+    def config_doc(self) -> dict[str, Any]:
+        return {
+            "source": self.cfg.source,
+            "overrides": self.overrides,
+            "overrides_file": str(self.state_dir / OVERRIDES_FILE),
+            "restart_sections": list(config.RESTART_SECTIONS),
+            "values": config.to_jsonable(self.cfg),
+        }
+
+    def calibration_doc(self) -> dict[str, Any]:
+        p = self.cfg.navigation
+        return {
+            "source": self.calibration_source,
+            "hard_iron_uT": [float(x) for x in p.mag_hard_iron_uT],
+            "soft_iron": [[float(x) for x in r] for r in p.mag_soft_iron],
+        }

@@ -1,0 +1,310 @@
+"""Bring-up: where the buses, data-ready lines and clock come from, and the chips on them.
+
+A factory gives what the drivers need, in the manner of gpiozero's pin factories:
+:class:`HardwareFactory` opens spidev nodes and gpiod lines from ``[hardware]``;
+:class:`SimFactory` gives the emulated chips, data-ready lines and clock of a simulated
+world, and owns the world's fault injection. :func:`open_sensors` is the one code path
+that builds the drivers on either, probes and configures the chips and starts the
+magnetometer. :func:`run_sync` is the synchronous sampling loop (``sinsd simulate``, tools);
+the daemon's asyncio loop calls the same :class:`Sensors` methods from its fd readers and
+timers, so both stamp samples identically.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Any, Protocol
+
+from sinsd.config import HardwareConfig, SimConfig
+from sinsd.conventions import NS_PER_S
+from sinsd.hw import adis16470, rm3100
+from sinsd.hw.bus import (
+    ClosesOnExit,
+    DataReady,
+    DataReadyTimeoutError,
+    GpiodDataReady,
+    HardwareError,
+    SpiBus,
+)
+from sinsd.samples import ImuSample, MagSample
+
+if TYPE_CHECKING:
+    from sinsd.pipeline import Pipeline
+    from sinsd.sim.world import World
+
+__all__ = [
+    "Factory",
+    "HardwareFactory",
+    "Sensors",
+    "SimFactory",
+    "open_sensors",
+    "run_sync",
+]
+
+
+class Factory(Protocol):
+    """Where the chips' buses and data-ready lines come from, and the clock they share."""
+
+    description: str
+
+    def clock_ns(self) -> int: ...
+    def sleep(self, seconds: float) -> None: ...
+    def imu_bus(self) -> SpiBus: ...
+    def imu_drdy(self) -> DataReady: ...
+    def mag_bus(self) -> SpiBus: ...
+    def mag_drdy(self) -> DataReady | None: ...
+    def start(self) -> None:
+        """Called once the drivers exist, before the chips are probed."""
+
+    def close(self) -> None:
+        """Release everything opened (idempotent)."""
+
+
+class HardwareFactory:
+    """spidev nodes and gpiod lines named in ``[hardware]``; CLOCK_MONOTONIC."""
+
+    def __init__(self, hw: HardwareConfig) -> None:
+        self.hw = hw
+        self._stack = contextlib.ExitStack()
+        mag = f" + {hw.mag_spi_device.path}" if hw.mag_enabled else ""
+        self.description = hw.imu_spi_device.path + mag
+        self.clock_ns = time.monotonic_ns
+        self.sleep = time.sleep
+
+    def imu_bus(self) -> SpiBus:
+        d = self.hw.imu_spi_device
+        return self._stack.enter_context(
+            adis16470.open_spidev_bus(d.bus, d.cs, max_speed_hz=self.hw.imu_spi_speed_hz)
+        )
+
+    def imu_drdy(self) -> DataReady:
+        hw = self.hw
+        return self._stack.enter_context(
+            GpiodDataReady(hw.imu_drdy_chip, hw.imu_drdy_line, "rising")
+        )
+
+    def mag_bus(self) -> SpiBus:
+        d = self.hw.mag_spi_device
+        return self._stack.enter_context(
+            rm3100.open_spidev_bus(d.bus, d.cs, max_speed_hz=self.hw.mag_spi_speed_hz)
+        )
+
+    def mag_drdy(self) -> DataReady | None:
+        hw = self.hw
+        if hw.mag_drdy_line < 0:
+            return None
+        return self._stack.enter_context(
+            GpiodDataReady(hw.mag_drdy_chip, hw.mag_drdy_line, "rising")
+        )
+
+    def start(self) -> None:
+        pass
+
+    def close(self) -> None:
+        self._stack.close()
+
+
+class SimFactory:
+    """The emulated chips, data-ready lines and clock of a simulated :class:`World`.
+
+    ``realtime`` runs the world on its own thread against CLOCK_MONOTONIC (the daemon);
+    otherwise on a simulated clock that the drivers' waits advance (``simulate``). The
+    faults of ``[sim]`` are set on the chips here. ``world_kwargs`` go to the world.
+    """
+
+    def __init__(
+        self,
+        sim: SimConfig,
+        *,
+        realtime: bool,
+        mag_drdy_line: bool | None = None,
+        **world_kwargs: Any,
+    ) -> None:
+        from sinsd.sim.world import World
+
+        self.world: World = World(
+            sim.scenario,
+            sim.duration_s,
+            seed=sim.seed,
+            realtime=realtime,
+            mag_drdy_line=sim.mag_drdy_line if mag_drdy_line is None else mag_drdy_line,
+            **world_kwargs,
+        )
+        f = self.world.faults
+        f.adis.dead = sim.imu_dead or None
+        f.adis.prod_id = None if sim.imu_prod_id < 0 else sim.imu_prod_id
+        f.rm3100.dead = sim.mag_dead or None
+        f.rm3100.prod_id = None if sim.mag_revid < 0 else sim.mag_revid
+        self.realtime = realtime
+        self.description = f"simulated world '{sim.scenario}' (seed {sim.seed})"
+        clock = self.world.clock
+        self.clock_ns = clock.now_ns
+        self.sleep = clock.sleep
+
+    @property
+    def ideal_calibration(self) -> tuple[Any, Any]:
+        """(soft iron, hard iron) that undo the simulated magnetometer's errors."""
+        return self.world.mag_errors.params.ideal_calibration()
+
+    @property
+    def world_thread_id(self) -> int | None:
+        return self.world.thread_native_id
+
+    def imu_bus(self) -> SpiBus:
+        return self.world.imu_bus()
+
+    def imu_drdy(self) -> DataReady:
+        return self.world.imu_drdy
+
+    def mag_bus(self) -> SpiBus:
+        return self.world.mag_bus()
+
+    def mag_drdy(self) -> DataReady | None:
+        return self.world.mag_drdy
+
+    def start(self) -> None:
+        if self.realtime:
+            self.world.start()
+
+    def close(self) -> None:
+        self.world.close()
+
+
+@dataclass(slots=True)
+class SensorCounters:
+    spurious_wakeups: int = 0
+    """IMU fd readable, yet no edge to read."""
+
+
+@dataclass(eq=False)
+class Sensors(ClosesOnExit):
+    """The brought-up chips and what they were set to; ``close()`` releases everything."""
+
+    factory: Factory
+    imu: adis16470.Adis16470
+    mag: rm3100.Rm3100 | None
+    imu_rate_hz: float
+    mag_rate_hz: float | None
+    counters: SensorCounters = field(default_factory=SensorCounters)
+    _closed: bool = False
+
+    @property
+    def description(self) -> str:
+        return self.factory.description
+
+    def read_imu(self) -> ImuSample | None:
+        """The IMU sample of a pending data-ready edge (None: spurious wake-up or a dropped
+        burst, counted). Raises HardwareError when the chip is gone."""
+        try:
+            return self.imu.read_next(0.0)
+        except DataReadyTimeoutError:
+            self.counters.spurious_wakeups += 1
+            return None
+
+    def close(self) -> None:
+        """Stop the magnetometer's continuous mode (best effort), release buses and lines."""
+        if self._closed:
+            return
+        self._closed = True
+        try:
+            if self.mag is not None and self.mag.continuous:
+                with contextlib.suppress(HardwareError):  # the chip may be gone
+                    self.mag.stop()
+        finally:
+            self.factory.close()
+
+
+def open_sensors(
+    factory: Factory,
+    hw: HardwareConfig,
+    *,
+    imu_low_words: bool = False,
+    mag_self_test: bool = True,
+) -> Sensors:
+    """Drivers on the factory's buses and lines; both chips probed and configured, the
+    magnetometer in continuous mode. Raises the drivers' errors (WrongChipError,
+    ChipFaultError, BusError) and ValueError for a rate the chips cannot run; on any
+    failure everything opened is closed."""
+    try:
+        clock, sleep = factory.clock_ns, factory.sleep
+        imu = adis16470.Adis16470(
+            factory.imu_bus(), drdy=factory.imu_drdy(), sleep=sleep, clock_ns=clock
+        )
+        mag = None
+        if hw.mag_enabled:
+            mag = rm3100.Rm3100(
+                factory.mag_bus(),
+                drdy=factory.mag_drdy(),
+                sleep=sleep,
+                clock_ns=clock,
+                poll_interval_s=hw.mag_poll_interval_s,
+            )
+        factory.start()
+        mag_rate = None
+        if mag is not None:
+            # The magnetometer first: its self test takes a while, and IMU edges would
+            # pile up meanwhile if the IMU were already running.
+            mag.probe(self_test=mag_self_test)
+            mag.set_cycle_count(hw.mag_cycle_count)
+            mag_rate = mag.set_rate(hw.mag_rate_hz)
+        imu.probe()
+        imu_rate = imu.configure(
+            hw.imu_rate_hz, filter_size=hw.imu_filter_size, low_words=imu_low_words
+        )
+        if mag is not None:
+            if mag.drdy is not None:
+                mag.drdy.read_events()  # edges of the self test
+            mag.start_continuous()
+        assert imu.drdy is not None
+        imu.drdy.read_events()  # edges of the bring-up belong to no sample
+    except BaseException:
+        factory.close()
+        raise
+    return Sensors(factory, imu, mag, imu_rate, mag_rate)
+
+
+def run_sync(
+    sensors: Sensors,
+    pipeline: Pipeline,
+    until_ns: int,
+    *,
+    imu_timeout_s: float | None = None,
+    on_imu: Callable[[ImuSample], None] | None = None,
+) -> None:
+    """Sample until ``until_ns`` (CLOCK_MONOTONIC of the factory): IMU samples at their
+    data-ready edges, the magnetometer at its poll times or DRDY edges, each handed to
+    ``pipeline`` as it is read. The daemon's loop does the same from asyncio.
+
+    Raises DataReadyTimeoutError when no IMU edge comes within ``imu_timeout_s`` (default
+    ten periods)."""
+    imu, mag = sensors.imu, sensors.mag
+    assert imu.drdy is not None
+    clock = sensors.factory.clock_ns
+    timeout_ns = round((imu_timeout_s or max(0.05, 10.0 / sensors.imu_rate_hz)) * NS_PER_S)
+    last_imu_ns = clock()
+    while (now := clock()) < until_ns:
+        wake_ns = until_ns if mag is None else min(until_ns, mag.next_poll_ns)
+        if imu.drdy.wait(max(wake_ns - now, 0) / NS_PER_S):
+            s = sensors.read_imu()
+            if s is not None:
+                last_imu_ns = s.t_ns
+                pipeline.imu(s)
+                if on_imu is not None:
+                    on_imu(s)
+        elif clock() - last_imu_ns > timeout_ns:
+            raise DataReadyTimeoutError(
+                f"no IMU sample for {(clock() - last_imu_ns) / NS_PER_S:.2f} s"
+            )
+        if mag is None:
+            continue
+        if mag.drdy is not None and mag.drdy.wait(0.0):
+            m: MagSample | None = mag.on_edges()
+            if m is not None:
+                pipeline.mag(m)
+        if clock() >= mag.next_poll_ns:
+            m = mag.poll()
+            if m is not None:
+                pipeline.mag(m)

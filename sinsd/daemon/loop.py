@@ -1,0 +1,551 @@
+"""The running daemon: start-up, the asyncio loop over the sensors, status and queries.
+
+Start-up, in order: configuration (:class:`~sinsd.daemon.control.Settings`); the sensors
+through a factory (spidev/gpiod, or the simulated world with ``--sim``), chips probed and
+configured; the navigator and the pipeline; the Zenoh session with its publishers,
+liveliness token and queryables; ``gc.freeze()``; optional SCHED_FIFO and CPU affinity.
+Any failure there is a clear message and a non-zero exit (2 for configuration, 1 for
+hardware or transport).
+
+Then one asyncio loop on one thread. The ADIS16470's data-ready fd is watched with
+``loop.add_reader``: each edge is one burst read stamped with the kernel's edge time, one
+pipeline step (navigator, publications). The RM3100 is read on its DRDY edge where that
+pin is wired, and otherwise polled from timers at the times its driver asks for
+(``Rm3100.next_poll_ns``), the same methods ``sinsd simulate`` calls. Status once a period
+(``<prefix>/status``, ``STATUS=`` to systemd); ``READY=1`` once aligned; ``WATCHDOG=1``
+from the IMU handler itself, so a stalled loop or a silent sensor gets the service
+restarted. SIGTERM and SIGINT stop the loop: readers removed, the magnetometer's
+continuous mode stopped, lines released, the Zenoh session closed, exit 0.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import dataclasses
+import gc
+import logging
+import os
+import signal
+import sys
+import threading
+import time
+from collections.abc import Mapping
+from typing import Any
+
+from sinsd.config import ConfigError
+from sinsd.conventions import NS_PER_S
+from sinsd.daemon.control import Settings
+from sinsd.daemon.factory import HardwareFactory, Sensors, SimFactory, open_sensors
+from sinsd.daemon.publish import Publisher
+from sinsd.hw.bus import DataReadyTimeoutError, HardwareError
+from sinsd.nav.navigator import Navigator
+from sinsd.pipeline import Pipeline
+from sinsd.transport import status as st
+from sinsd.transport.sdnotify import SdNotifier
+from sinsd.transport.session import (
+    DaemonTransport,
+    Keys,
+    TransportError,
+    ZenohSettings,
+    default_prefix,
+    open_session,
+    query_text,
+    reply_error,
+    reply_json,
+)
+
+__all__ = ["EXIT_CONFIG", "EXIT_FAILURE", "Daemon"]
+
+log = logging.getLogger("sinsd")
+
+EXIT_FAILURE = 1
+"""Hardware, transport or run-time failure (systemd restarts the service)."""
+EXIT_CONFIG = 2
+"""Bad configuration (the unit's RestartPreventExitStatus: restarting cannot help)."""
+
+
+class Daemon:
+    """One running sinsd: sensors, pipeline, transport, and the asyncio loop over them."""
+
+    def __init__(
+        self,
+        config_path: str | None,
+        notifier: SdNotifier,
+        *,
+        sim: bool = False,
+        scenario: str | None = None,
+        environ: Mapping[str, str] | None = None,
+    ) -> None:
+        self.notifier = notifier
+        self.settings = Settings(config_path, sim=sim, environ=environ)
+        cfg = self.settings.cfg
+        if sim and scenario is not None:
+            cfg = dataclasses.replace(cfg, sim=dataclasses.replace(cfg.sim, scenario=scenario))
+            self.settings.cfg = cfg
+        self.sim = sim
+        try:
+            self.keys = Keys(cfg.zenoh.prefix or default_prefix())
+        except TransportError as exc:
+            raise ConfigError(f"{cfg.source}: zenoh.prefix: {exc}") from None
+        self.sensors: Sensors | None = None
+        self.transport: DaemonTransport | None = None
+        self.pipeline: Pipeline | None = None
+        self.publisher: Publisher | None = None
+        self._fatal: BaseException | None = None
+        self._stop: asyncio.Event | None = None
+        self._loop: asyncio.AbstractEventLoop | None = None
+        self._ready_sent = False
+        self._t_start_ns = time.monotonic_ns()
+        self._sched = st.Sched()
+        self._mag_timer: asyncio.TimerHandle | None = None
+        self._status = st.Status()
+        self._prev: dict[str, Any] = {}
+
+    @property
+    def cfg(self):
+        return self.settings.cfg
+
+    # -- start-up --
+
+    def start(self) -> None:
+        """Open the sensors and the transport (everything before the loop)."""
+        cfg = self.cfg
+        if self.sim:
+            factory: Any = SimFactory(cfg.sim, realtime=True)
+            self.settings.use_ideal_calibration(factory.ideal_calibration)
+        else:
+            factory = HardwareFactory(cfg.hardware)
+        self.sensors = sensors = open_sensors(factory, cfg.hardware)
+        cfg = self.cfg
+        d = cfg.daemon
+        imu_rate = sensors.imu_rate_hz
+        decimation = 1 if d.publish_rate_hz == 0 else max(1, round(imu_rate / d.publish_rate_hz))
+        if d.publish_rate_hz > imu_rate:
+            log.warning(
+                "daemon.publish_rate_hz %g exceeds the IMU rate %g Hz: publishing every sample",
+                d.publish_rate_hz,
+                imu_rate,
+            )
+        z = cfg.zenoh
+        settings = ZenohSettings(z.mode, z.listen, z.connect, z.multicast_scouting)
+        session = open_session(settings)
+        try:
+            self.transport = tp = DaemonTransport(session, self.keys, self._on_query)
+        except BaseException:
+            session.close()
+            raise
+        self.publisher = Publisher(
+            cfg.navigation.frame,
+            pose_put=tp.pose.put,
+            imu_put=tp.imu.put if d.publish_imu else None,
+            mag_put=tp.mag.put if d.publish_mag else None,
+            decimation=decimation,
+        )
+        self.pipeline = Pipeline(
+            Navigator(cfg.navigation), self.publisher, imu_period_s=1.0 / imu_rate
+        )
+        mag = sensors.mag
+        log.info(
+            "%s: ADIS16470 at %g Hz, %s; poses at %g Hz under %s; zenoh %s, listen %s, "
+            "connect %s; calibration: %s",
+            sensors.description,
+            imu_rate,
+            "no magnetometer"
+            if mag is None
+            else f"RM3100 at {sensors.mag_rate_hz:.4g} Hz ({'DRDY pin' if mag.drdy else 'polled'})",
+            imu_rate / decimation,
+            self.keys.prefix,
+            settings.mode,
+            list(settings.listen),
+            list(settings.connect),
+            self.settings.calibration_source,
+        )
+
+    def close(self) -> None:
+        """Stop the magnetometer, release buses and lines, close Zenoh. Idempotent."""
+        try:
+            if self.sensors is not None:
+                self.sensors.close()
+                self.sensors = None
+        finally:
+            if self.transport is not None:
+                self.transport.close()
+                self.transport = None
+
+    def _realtime_setup(self) -> None:
+        d = self.cfg.daemon
+        sys.setswitchinterval(d.switch_interval_s)
+        if d.cpu_affinity:
+            try:
+                os.sched_setaffinity(0, set(d.cpu_affinity))
+                self._sched.affinity = sorted(os.sched_getaffinity(0))
+            except (OSError, ValueError) as exc:
+                log.warning(
+                    "cannot pin the sampling thread to CPUs %s (%s); running on any",
+                    list(d.cpu_affinity),
+                    exc,
+                )
+        if d.sched_priority > 0:
+            try:
+                # RESET_ON_FORK: threads started later (none on the hot path) stay SCHED_OTHER.
+                os.sched_setscheduler(
+                    0, os.SCHED_FIFO | os.SCHED_RESET_ON_FORK, os.sched_param(d.sched_priority)
+                )
+                self._sched.policy, self._sched.priority = "fifo", d.sched_priority
+            except (OSError, AttributeError) as exc:
+                log.warning(
+                    "cannot set SCHED_FIFO priority %d (%s); staying at SCHED_OTHER. Grant "
+                    "LimitRTPRIO= in the unit (and check CONFIG_RT_GROUP_SCHED)",
+                    d.sched_priority,
+                    exc,
+                )
+
+    # -- the loop --
+
+    async def main(self, duration_s: float | None = None) -> int:
+        """Run until SIGTERM/SIGINT, ``duration_s``, or a fatal error; the exit status."""
+        assert self.sensors is not None and self.transport is not None
+        loop = asyncio.get_running_loop()
+        self._loop = loop
+        self._stop = stop = asyncio.Event()
+        for sig in (signal.SIGTERM, signal.SIGINT):
+            loop.add_signal_handler(sig, stop.set)
+        sensors = self.sensors
+        imu, mag = sensors.imu, sensors.mag
+        assert imu.drdy is not None
+        sim = self.cfg.sim if self.sim else None
+        self._stall_after_ns = (
+            round(sim.loop_stall_after_s * NS_PER_S) if sim and sim.loop_stall_s > 0 else 0
+        )
+        self._stall_s = sim.loop_stall_s if sim else 0.0
+        wd = self.notifier.watchdog_period_s
+        self._wd_period_ns = round(wd * NS_PER_S) if wd else 0
+        self._wd_next_ns = 0
+        self._realtime_setup()
+        gc.collect()
+        gc.freeze()
+        self._t_start_ns = time.monotonic_ns()
+        self._prev = self._snapshot()
+        imu_fd = imu.drdy.fileno()
+        mag_fd: int | None = None
+        try:
+            loop.add_reader(imu_fd, self._on_imu_readable)
+            if mag is not None:
+                if mag.drdy is not None:
+                    mag_fd = mag.drdy.fileno()
+                    loop.add_reader(mag_fd, self._on_mag_readable)
+                self._schedule_mag_poll()
+            self.notifier.status("aligning: keep the robot still")
+            status_task = asyncio.create_task(self._status_loop())
+            try:
+                if duration_s is not None:
+                    with contextlib.suppress(TimeoutError):
+                        await asyncio.wait_for(stop.wait(), duration_s)
+                else:
+                    await stop.wait()
+            finally:
+                status_task.cancel()
+                with contextlib.suppress(asyncio.CancelledError):
+                    await status_task
+        finally:
+            loop.remove_reader(imu_fd)
+            if mag_fd is not None:
+                loop.remove_reader(mag_fd)
+            if self._mag_timer is not None:
+                self._mag_timer.cancel()
+            self.notifier.stopping("stopping" if self._fatal is None else f"failed: {self._fatal}")
+            # Inside the coroutine: Zenoh callbacks must find the loop still open.
+            self.close()
+        if self._fatal is not None:
+            log.error("%s", self._fatal)
+            return EXIT_FAILURE
+        log.info("stopped")
+        return 0
+
+    def _fail(self, exc: BaseException) -> None:
+        if self._fatal is None:
+            self._fatal = exc
+        if self._stop is not None:
+            self._stop.set()
+
+    def _on_imu_readable(self) -> None:
+        t_wake = time.monotonic_ns()
+        assert self.sensors is not None and self.pipeline is not None
+        try:
+            s = self.sensors.read_imu()
+        except HardwareError as exc:
+            self._remove_reader(self.sensors.imu.drdy)
+            self._fail(exc)
+            return
+        if s is None:
+            return  # a spurious wake-up or a dropped burst, counted
+        try:
+            assert self.publisher is not None
+            self.publisher.t_wake_ns = t_wake
+            self.pipeline.imu(s)
+        except Exception as exc:  # a bug must end the service, not spin in the loop
+            self._remove_reader(self.sensors.imu.drdy)
+            self._fail(RuntimeError(f"navigator or publication failed: {exc!r}"))
+            log.exception("IMU sample handling failed")
+            return
+        t = s.t_ns
+        if self._wd_period_ns and t >= self._wd_next_ns:
+            self._wd_next_ns = t + self._wd_period_ns
+            self.notifier.watchdog()
+        if self._stall_after_ns and t - self._t_start_ns >= self._stall_after_ns:
+            self._stall_after_ns = 0
+            log.warning("test hook: stalling the sampling loop for %g s", self._stall_s)
+            time.sleep(self._stall_s)
+
+    def _remove_reader(self, line: Any) -> None:
+        if self._loop is not None and line is not None:
+            self._loop.remove_reader(line.fileno())
+
+    def _on_mag_readable(self) -> None:
+        sensors = self.sensors
+        if sensors is None or sensors.mag is None:
+            return
+        try:
+            m = sensors.mag.on_edges()
+        except HardwareError as exc:
+            self._remove_reader(sensors.mag.drdy)
+            self._fail(exc)
+            return
+        if m is not None:
+            assert self.pipeline is not None
+            self.pipeline.mag(m)
+        self._schedule_mag_poll()
+
+    def _schedule_mag_poll(self) -> None:
+        assert self.sensors is not None and self.sensors.mag is not None and self._loop
+        if self._mag_timer is not None:
+            self._mag_timer.cancel()
+        self._mag_timer = self._loop.call_at(
+            self.sensors.mag.next_poll_ns / NS_PER_S, self._on_mag_timer
+        )
+
+    def _on_mag_timer(self) -> None:
+        self._mag_timer = None
+        sensors = self.sensors
+        if sensors is None or sensors.mag is None:
+            return
+        try:
+            m = sensors.mag.poll()
+        except HardwareError as exc:
+            self._fail(exc)
+            return
+        if m is not None:
+            assert self.pipeline is not None
+            self.pipeline.mag(m)
+        self._schedule_mag_poll()
+
+    # -- status --
+
+    async def _status_loop(self) -> None:
+        d = self.cfg.daemon
+        timeout_ns = round(d.imu_timeout_s * NS_PER_S)
+        while True:
+            await asyncio.sleep(d.status_period_s)
+            now = time.monotonic_ns()
+            assert self.publisher is not None and self.pipeline is not None
+            self.publisher.wall_offset_ns = time.time_ns() - now
+            self._status = self.status(advance=True)
+            assert self.transport is not None
+            self.transport.status.put(self._status.to_json())
+            nav = self.pipeline.nav
+            assert nav is not None
+            if nav.aligned and not self._ready_sent:
+                self._ready_sent = True
+                self.notifier.ready(self._status_line())
+                log.info("initial alignment done; ready")
+            else:
+                self.notifier.status(self._status_line())
+            last = self.pipeline.last_imu_ns
+            since = now - (last if last >= 0 else self._t_start_ns)
+            if since > timeout_ns:
+                self._fail(DataReadyTimeoutError(self._silence_reason(since)))
+                return
+
+    def _silence_reason(self, since_ns: int) -> str:
+        s = self._status.imu
+        what = f"no IMU sample for {since_ns / NS_PER_S:.1f} s"
+        if s.corrupt:
+            return f"{what}: {s.corrupt} bursts failed their checksum (check SPI wiring and speed)"
+        if s.bus_errors:
+            return f"{what}: {s.bus_errors} SPI transfers failed"
+        return f"{what}: check the ADIS16470's DR wiring and power"
+
+    def _snapshot(self) -> dict[str, Any]:
+        p, pub = self.pipeline, self.publisher
+        assert p is not None and pub is not None and p.nav is not None
+        c = p.nav.counters
+        return {
+            "t_ns": time.monotonic_ns(),
+            "imu": p.counters.imu_in,
+            "mag": p.counters.mag_in,
+            "pose": pub.counters.pose,
+            "steps": c.imu_steps,
+            "acc_rejected": c.acc_rejected,
+            "mag_applied": c.mag_applied,
+            "mag_rejected": c.mag_rejected,
+            "mag_stale": c.mag_stale,
+            "latency_count": pub.latency_count,
+        }
+
+    def status(self, *, advance: bool = False) -> st.Status:
+        """The status (rates and ratios since the last report; ``advance`` starts a new
+        period)."""
+        cur = self._snapshot()
+        prev = self._prev or {k: 0 for k in cur} | {"t_ns": self._t_start_ns}
+        if advance:
+            self._prev = cur
+        sensors, p, pub = self.sensors, self.pipeline, self.publisher
+        assert sensors is not None and p is not None and pub is not None and p.nav is not None
+        ds = sensors.imu.stats
+        nav, pc = p.nav, p.counters
+        dt_s = max((cur["t_ns"] - prev["t_ns"]) / NS_PER_S, 1e-9)
+
+        def rate(k: str) -> float:
+            return round((cur[k] - prev[k]) / dt_s, 2)
+
+        def ratio(num: str, den: str) -> float | None:
+            d = cur[den] - prev[den]
+            return None if d <= 0 else round((cur[num] - prev[num]) / d, 4)
+
+        mag = sensors.mag
+        mag_health = None
+        if mag is not None:
+            n_mag = pc.mag_admitted
+            mag_health = st.MagHealth(
+                mode="drdy" if mag.drdy is not None else "polled",
+                samples=pc.mag_in,
+                polls=mag.timing.polls,
+                early_windows=mag.timing.early_windows,
+                bus_errors=mag.stats.bus_errors,
+                lost_edges=mag.stats.lost_edges,
+                duplicate=pc.mag_duplicate,
+                out_of_order=pc.mag_out_of_order,
+                t_sigma_us_mean=round(pc.mag_sigma_sum_ns / n_mag / 1e3, 1) if n_mag else None,
+                t_sigma_us_max=round(pc.mag_sigma_max_ns / 1e3, 1),
+            )
+        params = nav.params
+        threads = {"loop": threading.get_native_id()}
+        world_thread = getattr(sensors.factory, "world_thread_id", None)
+        if world_thread:
+            threads["sim_world"] = world_thread
+        return st.Status(
+            t_ns=cur["t_ns"],
+            wall_ns=cur["t_ns"] + pub.wall_offset_ns,
+            uptime_s=round((cur["t_ns"] - self._t_start_ns) / NS_PER_S, 3),
+            state="running" if nav.aligned else "aligning",
+            aligned=nav.aligned,
+            flags=int(nav.solution.flags),
+            frame=params.frame,
+            prefix=self.keys.prefix,
+            sensors=sensors.description,
+            rates_hz=st.Rates(
+                imu=rate("imu"),
+                mag=rate("mag"),
+                pose=rate("pose"),
+                imu_nominal=sensors.imu_rate_hz,
+                mag_nominal=sensors.mag_rate_hz,
+            ),
+            missed_samples=ds.missed_samples,
+            imu=st.ImuHealth(
+                samples=ds.samples,
+                missed=ds.missed_samples,
+                corrupt=ds.corrupt_bursts,
+                stale=ds.stale_samples,
+                bus_errors=ds.bus_errors,
+                lost_edges=ds.lost_edges,
+                unmatched_edges=ds.unmatched_edges,
+                diag_errors=ds.diag_errors,
+                counter_restarts=ds.counter_restarts,
+                spurious_wakeups=sensors.counters.spurious_wakeups,
+                duplicate=pc.imu_duplicate,
+                out_of_order=pc.imu_out_of_order,
+                time_gaps=pc.time_gaps,
+                longest_gap_s=pc.longest_gap_s,
+            ),
+            mag=mag_health,
+            navigator=dataclasses.asdict(nav.counters),
+            gating=st.Gating(
+                acc_rejected=ratio("acc_rejected", "steps"),
+                mag_applied=ratio("mag_applied", "mag"),
+                mag_rejected=ratio("mag_rejected", "mag"),
+                mag_stale=ratio("mag_stale", "mag"),
+            ),
+            latency_us=pub.latency(prev["latency_count"], pub.latency_ns),
+            processing_us=pub.latency(prev["latency_count"], pub.processing_ns),
+            published=st.Published(
+                pose=pub.counters.pose,
+                imu=pub.counters.imu,
+                mag=pub.counters.mag,
+                pose_decimation=pub.decimation,
+            ),
+            calibration=st.Calibration(
+                source=self.settings.calibration_source,
+                hard_iron_uT=[float(x) for x in params.mag_hard_iron_uT],
+                soft_iron=[[float(x) for x in row] for row in params.mag_soft_iron],
+            ),
+            sched=dataclasses.replace(self._sched),
+            threads=threads,
+        )
+
+    def _status_line(self) -> str:
+        s = self._status
+        p99 = "-" if s.latency_us.p99 is None else f"{s.latency_us.p99:.0f}"
+        return (
+            f"{s.state}: imu {s.rates_hz.imu:.0f} Hz, pose {s.rates_hz.pose:.0f} Hz, "
+            f"missed {s.missed_samples}, latency p99 {p99} µs"
+        )
+
+    # -- queryables (served on the loop thread) --
+
+    def _on_query(self, name: str, query: Any) -> None:
+        """Zenoh thread: hand the query to the loop."""
+        loop = self._loop
+        try:
+            if loop is None:
+                raise RuntimeError("loop not running")
+            loop.call_soon_threadsafe(self._serve, name, query)
+        except RuntimeError:  # starting up or shutting down
+            with contextlib.suppress(Exception):
+                reply_error(query, "sinsd is starting or stopping; try again")
+
+    def _serve(self, name: str, query: Any) -> None:
+        keys = self.keys
+        try:
+            text = query_text(query)
+            if name == "status":
+                reply_json(query, keys.status, self.status().to_dict())
+            elif name == "reset":
+                assert self.pipeline is not None and self.pipeline.nav is not None
+                self.pipeline.nav.reset()
+                log.info("reset requested over zenoh: redoing the initial alignment")
+                reply_json(query, keys.reset, {"reset": True})
+            elif name == "config":
+                if text:
+                    self._restart_navigator(self.settings.set_config(text))
+                reply_json(query, keys.config, self.settings.config_doc())
+            elif name == "calibration":
+                if text:
+                    self._restart_navigator(self.settings.set_calibration(text))
+                reply_json(query, keys.calibration, self.settings.calibration_doc())
+            else:
+                reply_error(query, f"unknown queryable {name!r}")
+        except ConfigError as exc:
+            reply_error(query, str(exc))
+        except Exception as exc:
+            log.exception("query %s failed", name)
+            with contextlib.suppress(Exception):
+                reply_error(query, f"{name}: internal error: {exc!r}")
+
+    def _restart_navigator(self, cfg: Any) -> None:
+        assert self.pipeline is not None
+        self.pipeline.nav = Navigator(cfg.navigation)
+        log.info(
+            "navigator restarted with new parameters (calibration: %s)",
+            self.settings.calibration_source,
+        )
