@@ -6,10 +6,13 @@ true attitude is exactly q_{k+1} = q_k ⊗ exp(ω T). Nav frame ENU.
 
 from __future__ import annotations
 
+from collections.abc import Iterator
 from dataclasses import dataclass
 
 import numpy as np
 from scipy.spatial.transform import Rotation
+
+from sinsd.samples import ImuSample, MagSample
 
 G = 9.80665
 M_N_UT = np.array([0.0, 20.0, -45.0])  # ENU: north and down components, µT
@@ -70,14 +73,34 @@ def rotating(
     return Stream((t_s * 1e9).round().astype(np.int64) + 1_000_000_000, w_b, f_b, m_b, q)
 
 
+def imu_sample(s: Stream, k: int, missed: int = 0) -> ImuSample:
+    """Sample ``k`` of the stream as the IMU driver gives it."""
+    return ImuSample(
+        int(s.t_ns[k]), tuple(s.omega_b[k].tolist()), tuple(s.f_b[k].tolist()), missed=missed
+    )
+
+
+def mag_sample(s: Stream, k: int) -> MagSample:
+    """Sample ``k`` of the stream's field as the magnetometer driver gives it."""
+    return MagSample(int(s.t_ns[k]), tuple(s.m_b[k].tolist()))
+
+
+def samples(s: Stream, mag_every: int = 1) -> Iterator[ImuSample | MagSample]:
+    """The stream in time order: each field sample before the IMU sample of its time."""
+    for k in range(len(s.t_ns)):
+        if k % mag_every == 0:
+            yield mag_sample(s, k)
+        yield imu_sample(s, k)
+
+
 def run(nav, s: Stream, mag_every: int = 1):
     """Feed a navigator; return the (N, 4) estimated q_nb and flags per sample."""
     q = np.zeros((len(s.t_ns), 4))
     flags = np.zeros(len(s.t_ns), dtype=np.int64)
     for k in range(len(s.t_ns)):
         if k % mag_every == 0:
-            nav.push_mag(int(s.t_ns[k]), s.m_b[k])
-        sol = nav.step_imu(int(s.t_ns[k]), s.omega_b[k], s.f_b[k])
+            nav.push_mag(mag_sample(s, k))
+        sol = nav.step_imu(imu_sample(s, k))
         q[k] = sol.q_nb
         flags[k] = int(sol.flags)
     return q, flags

@@ -7,6 +7,7 @@ from scipy.spatial.transform import Rotation
 from alloc_counter import count_array_allocations
 from sinsd.nav import quat
 from sinsd.nav.attitude_ekf import OMEGA, QUAT, ArticleEkf, ArticleEkfParams
+from sinsd.params import ParamError
 
 
 def process(x, dt, tau=None):
@@ -146,3 +147,22 @@ def test_sequential_gyro_and_quaternion_updates_equal_the_joint_update():
     # Equal up to the renormalisation between the two halves.
     assert np.allclose(a.x, b.x, atol=1e-7)
     assert np.allclose(a.P, b.P, atol=1e-9)
+
+
+def test_noise_parameters_are_one_sigma_in_radians():
+    rest_var = np.array([1e-6, 2e-6, 4e-6])
+    ekf = ArticleEkf(ArticleEkfParams())
+    ekf.initialise([1, 0, 0, 0], np.zeros(3), rest_var)
+    assert np.array_equal(np.diag(ekf.R_omega), rest_var)  # unset: the rest variance
+    assert np.allclose(ekf.P[QUAT, QUAT], np.eye(4) * (0.5 * np.radians(5.0)) ** 2)
+    sigma, att = np.radians(0.3), np.radians(2.0)
+    ekf = ArticleEkf(ArticleEkfParams(gyro_noise_rad_s=sigma, initial_attitude_sigma_rad=att))
+    ekf.initialise([1, 0, 0, 0], np.zeros(3), rest_var)
+    assert np.allclose(np.diag(ekf.R_omega), sigma**2)
+    assert np.allclose(ekf.gyro_var_rad2_s2, sigma**2)
+    assert np.allclose(ekf.P[OMEGA, OMEGA], np.eye(3) * sigma**2)
+    assert np.allclose(ekf.P[QUAT, QUAT], np.eye(4) * (0.5 * att) ** 2)
+    with pytest.raises(ParamError, match=r"ArticleEkfParams\.gyro_noise_rad_s: must be > 0"):
+        ArticleEkfParams(gyro_noise_rad_s=0.0)
+    with pytest.raises(ParamError, match=r"ArticleEkfParams\.process_model: 'ar1' is not one"):
+        ArticleEkfParams(process_model="ar1")

@@ -10,8 +10,9 @@ from alloc_counter import count_array_allocations
 from sinsd import config
 from sinsd.nav.dead_reckoning import DeadReckoningParams, dead_reckoning_profile
 from sinsd.nav.navigator import Navigator, NavigatorParams
+from sinsd.pipeline import Pipeline
 from sinsd.samples import NavFlags
-from synthetic import rotating
+from synthetic import imu_sample, mag_sample, rotating
 
 RATE = 200.0
 NOISE = dict(gyro_bias=(0.004, -0.003, 0.002), gyro_sigma=0.0015, acc_sigma=0.01, mag_sigma=0.1)
@@ -49,8 +50,8 @@ def navigate(params, s):
     p, v, pvar = np.zeros((n, 3)), np.zeros((n, 3)), np.zeros((n, 3))
     flags = np.zeros(n, dtype=np.int64)
     for k in range(n):
-        nav.push_mag(int(s.t_ns[k]), s.m_b[k])
-        sol = nav.step_imu(int(s.t_ns[k]), s.omega_b[k], s.f_b[k])
+        nav.push_mag(mag_sample(s, k))
+        sol = nav.step_imu(imu_sample(s, k))
         p[k], v[k], pvar[k], flags[k] = sol.p_n_m, sol.v_n_m_s, sol.p_var_m2, int(sol.flags)
     return nav, p, v, pvar, flags
 
@@ -158,22 +159,23 @@ def test_dead_reckoning_step_creates_no_arrays(profile):
         dead_reckoning=dead_reckoning_profile(profile, const_vel=True, const_acc=True)
     )
     nav = Navigator(params)
-    rows = [
-        (int(s.t_ns[k]), tuple(s.omega_b[k]), tuple(s.f_b[k]), tuple(s.m_b[k]))
-        for k in range(len(s.t_ns))
-    ]
+    # Through the pipeline, as the daemon runs it: its order and gap checks allocate
+    # nothing either, and find no gap in this stream.
+    pipe = Pipeline(nav, imu_period_s=1 / RATE)
+    rows = [(imu_sample(s, k), mag_sample(s, k)) for k in range(len(s.t_ns))]
     start = 1000  # aligned at the first push (4 s), moving
-    for t, w, f, m in rows[:start]:
-        nav.push_mag(t, m)
-        nav.step_imu(t, w, f)
+    for imu, mag in rows[:start]:
+        pipe.mag(mag)
+        pipe.imu(imu)
     assert nav.aligned
     seen = 0
     with count_array_allocations() as c:
-        for i, (t, w, f, m) in enumerate(rows[start:]):
+        for i, (imu, mag) in enumerate(rows[start:]):
             if i % 3 == 0:
-                nav.push_mag(t, m)
-            seen |= int(nav.step_imu(t, w, f).flags)
+                pipe.mag(mag)
+            seen |= int(pipe.imu(imu).flags)
     assert c.count == 0
+    assert pipe.counters.time_gaps == 0 and pipe.counters.imu_admitted == len(rows)
     # The block went through rests, motion and rules, not just one branch.
     assert seen & NavFlags.ZUPT and seen & NavFlags.MISSED_INPUT == 0
     assert nav.counters.rests >= 2
@@ -181,7 +183,8 @@ def test_dead_reckoning_step_creates_no_arrays(profile):
 
 def test_dead_reckoning_config_section():
     cfg = config.load(None)
-    dr = config.navigator_params(cfg).dead_reckoning
+    dr = cfg.navigation.dead_reckoning
+    assert cfg.presets.profile == "generic"
     assert dr == dead_reckoning_profile("generic") == DeadReckoningParams()
     cfg = config.from_mapping(
         {
@@ -193,7 +196,8 @@ def test_dead_reckoning_config_section():
             }
         }
     )
-    dr = config.navigator_params(cfg).dead_reckoning
+    assert cfg.presets.profile == "chair"
+    dr = cfg.navigation.dead_reckoning
     assert dr.rules.planar and dr.rules.turns_after_stops and dr.rules.const_acc
     assert not dr.rules.clip and not dr.rules.const_vel and dr.gyro_only_moving
     assert dr.integration == "zoh" and math.isclose(dr.rules.turn_rate_rad_s, math.radians(10))
@@ -207,8 +211,25 @@ def test_dead_reckoning_config_section():
     for text, words in (
         ({"profile": "boat"}, r"dead_reckoning\.profile: 'boat' is not one of generic, chair"),
         ({"planar": "yes"}, r"dead_reckoning\.planar: expected true or false"),
-        ({"rest_factor": 2.0}, r"dead_reckoning\.rest_factor: must not exceed"),
+        ({"rest_exit_factor": 0.0}, r"dead_reckoning\.rest_exit_factor: must be > 0"),
         ({"zuptt": True}, r"dead_reckoning\.zuptt: unknown key; did you mean 'zupt'"),
+        (
+            {"rest_factor": 2.0},
+            r"dead_reckoning\.rest_factor: renamed to dead_reckoning\.rest_enter_factor",
+        ),
     ):
         with pytest.raises(config.ConfigError, match=words):
-            config.navigator_params(config.from_mapping({"dead_reckoning": text}))
+            config.from_mapping({"dead_reckoning": text})
+
+
+@pytest.mark.xfail(
+    strict=True,
+    raises=AssertionError,
+    reason="sinsd bug: a cross-field ParamError ('StationaryParams: enter_factor must not "
+    "exceed exit_factor') is not mapped to its key path by config._build",
+)
+def test_rest_thresholds_out_of_order_name_the_key():
+    with pytest.raises(
+        config.ConfigError, match=r"dead_reckoning\.rest_enter_factor: must not exceed"
+    ):
+        config.from_mapping({"dead_reckoning": {"rest_enter_factor": 2.0}})

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from sinsd.nav.drift import DriftEstimator, DriftParams
+from sinsd.params import ParamError
 
 DT_NS = 5_000_000
 
@@ -59,7 +60,9 @@ def test_the_estimate_is_limited():
 
 
 def test_invalid_parameters_are_refused():
-    with pytest.raises(ValueError, match="moving_tau_s"):
+    with pytest.raises(ParamError, match=r"DriftParams\.moving_tau_s: must be > 0"):
         DriftParams(moving_tau_s=0.0)
-    with pytest.raises(ValueError, match="rest_delay_s"):
+    with pytest.raises(ParamError, match=r"DriftParams\.rest_delay_s: must be ≥ 0"):
         DriftParams(rest_delay_s=-1.0)
+    with pytest.raises(ParamError, match=r"DriftParams\.max_m_s2: must be finite"):
+        DriftParams(max_m_s2=math.inf)

@@ -38,3 +38,18 @@ def test_matrix_mounting_validated():
         mounting.parse([[1, 0], [0, 1]])
     with pytest.raises(mounting.MountingError, match="numeric"):
         mounting.parse([["a", 0, 0], [0, 1, 0], [0, 0, 1]])
+
+
+@pytest.mark.parametrize("text", ["+X+Y+Z", "+X-Y-Z", "+Y+X-Z", "-Z+X-Y"])
+def test_an_axis_permutation_is_shown_as_its_string(text):
+    C = mounting.parse(text)
+    assert mounting.show(C) == text
+    assert np.array_equal(mounting.parse(mounting.show(C)), C)
+
+
+def test_any_other_mounting_is_shown_as_rows():
+    c, s = np.cos(0.3), np.sin(0.3)
+    C = mounting.parse([[c, -s, 0], [s, c, 0], [0, 0, 1]])
+    rows = mounting.show(C)
+    assert isinstance(rows, list) and all(isinstance(x, float) for r in rows for x in r)
+    assert np.array_equal(mounting.parse(rows), C)

@@ -8,8 +8,9 @@ from alloc_counter import count_array_allocations
 from sinsd.nav.attitude_ekf import QUAT
 from sinsd.nav.gating import GatingParams
 from sinsd.nav.navigator import Navigator, NavigatorParams
-from sinsd.samples import NavFlags
-from synthetic import angle_deg, rotating, run
+from sinsd.pipeline import Pipeline
+from sinsd.samples import ImuSample, MagSample, NavFlags
+from synthetic import angle_deg, imu_sample, mag_sample, rotating, run, samples
 
 Q0 = Rotation.from_euler("ZYX", [40, 10, -20], degrees=True)
 MOTION = [(4, [0.3, -0.2, 0.5]), (2, [0, 0, 0]), (4, [-1.0, 0.5, 0.2])]
@@ -52,8 +53,8 @@ def test_converges_from_wrong_initial_attitude_static_and_rotating():
         nav = Navigator(NavigatorParams(align_max_s=2.0))
         k = 0
         while not nav.aligned:
-            nav.push_mag(int(s.t_ns[k]), s.m_b[k])
-            nav.step_imu(int(s.t_ns[k]), s.omega_b[k], s.f_b[k])
+            nav.push_mag(mag_sample(s, k))
+            nav.step_imu(imu_sample(s, k))
             k += 1
         # 40° of heading and 12° of tilt: within the accelerometer's direction gate.
         wrong = (
@@ -65,8 +66,8 @@ def test_converges_from_wrong_initial_attitude_static_and_rotating():
         nav.filter.x[QUAT] = wrong.as_quat(scalar_first=True)
         errs = [angle_deg(nav.filter.q_nb, s.q_nb[k - 1])]
         for j in range(k, len(s.t_ns)):
-            nav.push_mag(int(s.t_ns[j]), s.m_b[j])
-            sol = nav.step_imu(int(s.t_ns[j]), s.omega_b[j], s.f_b[j])
+            nav.push_mag(mag_sample(s, j))
+            sol = nav.step_imu(imu_sample(s, j))
             errs.append(angle_deg(sol.q_nb, s.q_nb[j]))
         assert errs[0] > 20
         assert max(errs[-200:]) < 1.0
@@ -139,21 +140,83 @@ def test_multi_rate_and_stale_magnetometer():
     n = len(s.t_ns)
     for k in range(n):
         if k < n // 2:
-            nav2.push_mag(int(s.t_ns[k]), s.m_b[k])
-        sol = nav2.step_imu(int(s.t_ns[k]), s.omega_b[k], s.f_b[k])
+            nav2.push_mag(mag_sample(s, k))
+        sol = nav2.step_imu(imu_sample(s, k))
     assert sol.flags & NavFlags.MAG_STALE and sol.flags & NavFlags.TILT_ONLY
 
 
 def test_late_magnetometer_sample_dropped_and_counted():
+    # Time order is the pipeline's job: it drops what does not advance; the navigator
+    # drops a field sample that is too old at its IMU step.
     s = rotating(200, 2.0, [(1, [0, 0, 0.1])], **noisy())
     nav = Navigator(NavigatorParams())
-    run(nav, s)
+    pipe = Pipeline(nav)
+    pipe.feed(samples(s))
     t_last = int(s.t_ns[-1])
-    nav.push_mag(t_last + 1, s.m_b[-1])
-    nav.step_imu(t_last + 200_000_000, s.omega_b[-1], s.f_b[-1])  # 0.2 s old, limit 0.05 s
+    w, f, m = tuple(s.omega_b[-1]), tuple(s.f_b[-1]), tuple(s.m_b[-1])
+    pipe.mag(MagSample(t_last + 1, m))
+    sol = pipe.imu(ImuSample(t_last + 200_000_000, w, f))  # 0.2 s old, limit 0.05 s
+    assert sol is not None and sol.flags & NavFlags.MISSED_INPUT
     assert nav.counters.mag_stale == 1
-    assert nav.step_imu(t_last, s.omega_b[-1], s.f_b[-1]) is None
-    assert nav.counters.imu_out_of_order == 1
+    steps = nav.counters.imu_steps
+    assert pipe.imu(ImuSample(t_last, w, f)) is None
+    assert pipe.counters.imu_out_of_order == 1
+    assert pipe.imu(ImuSample(t_last + 200_000_000, w, f)) is None
+    assert pipe.counters.imu_duplicate == 1
+    assert nav.counters.imu_steps == steps  # neither reached the navigator
+    pipe.mag(MagSample(t_last, m))
+    pipe.mag(MagSample(t_last + 1, m))
+    assert (pipe.counters.mag_out_of_order, pipe.counters.mag_duplicate) == (1, 1)
+    assert nav.counters.mag_superseded == 0  # neither reached the navigator
+
+
+class _Missed:
+    """A pipeline sink keeping the ``missed`` of every admitted IMU sample that has one."""
+
+    def __init__(self):
+        self.missed = {}
+
+    def imu(self, s):
+        if s.missed:
+            self.missed[s.t_ns] = s.missed
+
+    def mag(self, s):
+        pass
+
+    def solution(self, sol, s):
+        pass
+
+
+def test_time_gaps_are_flagged_as_missed_input():
+    s = rotating(200, 3.0, [(2, [0, 0, 0.2])], **noisy())
+    n = len(s.t_ns)
+    drop = set(range(700, 703)) | set(range(800, 804))  # 4 and 5 periods apart
+    drop |= {900, 901}  # 3 periods apart: not a gap
+    nav = Navigator(NavigatorParams())
+    sink = _Missed()
+    pipe = Pipeline(nav, sink, imu_period_s=1 / 200)
+    flags = {}
+    for k in range(n):
+        pipe.mag(mag_sample(s, k))
+        if k not in drop:
+            flags[k] = int(pipe.imu(imu_sample(s, k)).flags)
+    missed = {k for k, fl in flags.items() if fl & NavFlags.MISSED_INPUT}
+    assert missed == {703, 804}
+    assert sink.missed == {int(s.t_ns[703]): 3, int(s.t_ns[804]): 4}  # samples lost
+    assert pipe.counters.time_gaps == 2
+    assert pipe.counters.longest_gap_s == pytest.approx(0.025)
+    assert [(g.t_ns, g.length_s) for g in pipe.gaps] == [
+        (int(s.t_ns[703]), pytest.approx(0.020)),
+        (int(s.t_ns[804]), pytest.approx(0.025)),
+    ]
+    # The navigator flags what the sample says, whoever set it (the driver's DATA_CNTR).
+    direct = Navigator(NavigatorParams())
+    for k in range(700):
+        direct.push_mag(mag_sample(s, k))
+        direct.step_imu(imu_sample(s, k))
+    assert direct.aligned
+    assert direct.step_imu(imu_sample(s, 700, missed=2)).flags & NavFlags.MISSED_INPUT
+    assert not direct.step_imu(imu_sample(s, 701)).flags & NavFlags.MISSED_INPUT
 
 
 @pytest.mark.parametrize("frame", ["ned", "initial"])
@@ -178,18 +241,16 @@ def test_navigator_step_creates_no_arrays():
     s = rotating(200, 2.0, [(3, [0.3, -0.2, 0.5])], **noisy())
     nav = Navigator(NavigatorParams())
     n = len(s.t_ns)
-    rows = [
-        (int(s.t_ns[k]), tuple(s.omega_b[k]), tuple(s.f_b[k]), tuple(s.m_b[k])) for k in range(n)
-    ]
-    for t, w, f, m in rows[:500]:
-        nav.push_mag(t, m)
-        nav.step_imu(t, w, f)
+    rows = [(imu_sample(s, k), mag_sample(s, k)) for k in range(n)]
+    for imu, mag in rows[:500]:
+        nav.push_mag(mag)
+        nav.step_imu(imu)
     assert nav.aligned
     with count_array_allocations() as c:
-        for i, (t, w, f, m) in enumerate(rows[500:]):
+        for i, (imu, mag) in enumerate(rows[500:]):
             if i % 3 == 0:
-                nav.push_mag(t, m)
-            nav.step_imu(t, w, f)
+                nav.push_mag(mag)
+            nav.step_imu(imu)
     assert c.count == 0
 
 
@@ -222,8 +283,8 @@ def test_prediction_far_off_is_pulled_back_after_the_recovery_time():
     nav = Navigator(NavigatorParams(align_max_s=2.0, gating=GatingParams(recovery_s=3.0)))
     k = 0
     while not nav.aligned:
-        nav.push_mag(int(s.t_ns[k]), s.m_b[k])
-        nav.step_imu(int(s.t_ns[k]), s.omega_b[k], s.f_b[k])
+        nav.push_mag(mag_sample(s, k))
+        nav.step_imu(imu_sample(s, k))
         k += 1
     wrong = Rotation.from_quat(nav.filter.q_nb, scalar_first=True) * Rotation.from_euler(
         "y", 60, degrees=True
@@ -231,8 +292,8 @@ def test_prediction_far_off_is_pulled_back_after_the_recovery_time():
     nav.filter.x[QUAT] = wrong.as_quat(scalar_first=True)
     t0, flags, errs = s.t_ns[k], [], []
     for j in range(k, len(s.t_ns)):
-        nav.push_mag(int(s.t_ns[j]), s.m_b[j])
-        sol = nav.step_imu(int(s.t_ns[j]), s.omega_b[j], s.f_b[j])
+        nav.push_mag(mag_sample(s, j))
+        sol = nav.step_imu(imu_sample(s, j))
         flags.append(int(sol.flags))
         errs.append(angle_deg(sol.q_nb, s.q_nb[j]))
     t = (s.t_ns[k:] - t0) * 1e-9

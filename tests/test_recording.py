@@ -6,11 +6,13 @@ from sinsd.recording import (
     SENSOR_HEADER,
     PoseCsvWriter,
     RecordingError,
+    SensorCsvSink,
     SensorCsvWriter,
     read_pose_csv,
     read_sensor_csv,
+    read_sensor_samples,
 )
-from sinsd.samples import NavFlags, NavSolution
+from sinsd.samples import ImuSample, MagSample, NavFlags, NavSolution
 
 HEADER = ",".join(SENSOR_HEADER)
 
@@ -34,6 +36,50 @@ def test_round_trip_mixed_rows(tmp_path):
     assert rows[0].mag_s_uT is None and rows[1].omega_s_rad_s is None
     assert rows[2].mag_s_uT == (20.5, 0.1, -45.0)
     assert rows[0].f_s_m_s2 == (0.0, 0.0, 9.81)
+
+
+def test_rows_as_typed_samples(tmp_path):
+    p = write(
+        tmp_path,
+        "1.0,0.1,0.2,0.3,0,0,9.81,,,",
+        "1.0025,,,,,,,20,0,-45",
+        "1.005,0.1,0.2,0.3,0,0,9.81,20.5,0.1,-45",
+    )
+    w, f = (0.1, 0.2, 0.3), (0.0, 0.0, 9.81)
+    # A row with both groups gives its field sample first: it is applied at that step.
+    assert list(read_sensor_samples(p)) == [
+        ImuSample(1_000_000_000, w, f),
+        MagSample(1_002_500_000, (20.0, 0.0, -45.0)),
+        MagSample(1_005_000_000, (20.5, 0.1, -45.0)),
+        ImuSample(1_005_000_000, w, f),
+    ]
+
+
+def test_sensor_sink_writes_late_field_samples_in_time_order(tmp_path):
+    w, f = (0.1, 0.2, 0.3), (0.0, 0.0, 9.81)
+    buf = io.StringIO()
+    sink = SensorCsvSink(buf, hold_ns=10_000_000)
+    sink.imu(ImuSample(1_000_000_000, w, f))
+    sink.imu(ImuSample(1_005_000_000, w, f))
+    sink.mag(MagSample(1_002_500_000, (20.0, 0.0, -45.0)))  # stamped mid-measurement: late
+    sink.imu(ImuSample(1_010_000_000, w, f))
+    sink.mag(MagSample(1_010_000_000, (20.5, 0.1, -45.0)))
+    sink.imu(ImuSample(1_015_000_000, w, f))
+    sink.close()
+    assert (sink.rows, sink.first_t_ns, sink.last_t_ns) == (5, 1_000_000_000, 1_015_000_000)
+    p = tmp_path / "s.csv"
+    p.write_text(buf.getvalue())
+    rows = list(read_sensor_csv(p))
+    assert [r.t_ns for r in rows] == [
+        1_000_000_000,
+        1_002_500_000,
+        1_005_000_000,
+        1_010_000_000,
+        1_015_000_000,
+    ]
+    assert rows[1].omega_s_rad_s is None and rows[1].mag_s_uT == (20.0, 0.0, -45.0)
+    assert rows[3].omega_s_rad_s == w and rows[3].mag_s_uT == (20.5, 0.1, -45.0)  # one row
+    assert all(r.mag_s_uT is None for r in (rows[0], rows[2], rows[4]))
 
 
 @pytest.mark.parametrize(

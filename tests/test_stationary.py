@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from sinsd.nav.stationary import StationaryDetector, StationaryParams
+from sinsd.params import ParamError
 
 RATE_HZ = 200.0
 DT_NS = 5_000_000
@@ -105,14 +106,14 @@ def test_smooth_horizontal_acceleration_ends_the_rest_and_does_not_begin_one():
 
 
 def test_hysteresis_between_the_rest_and_motion_thresholds():
-    # A statistic between rest_factor and motion_factor times the rest RMS keeps a
+    # A statistic between enter_factor and exit_factor times the rest RMS keeps a
     # rest going but does not begin one.
     rng = np.random.default_rng(5)
     n = 1000
     f = np.array([0.0, 0.0, G]) + ACC_SIGMA * rng.standard_normal((n, 3))
     scale = np.where(np.arange(n) < 300, 1.0, 1.5)
     omega = GYRO_SIGMA * rng.standard_normal((n, 3)) * scale[:, None]
-    params = dict(rest_factor=1.2, motion_factor=1.8)
+    params = dict(enter_factor=1.2, exit_factor=1.8)
     rest = feed(detector(**params), omega, f)
     assert rest[250:].all()
     omega[:300] *= 1.5  # the same level from the start: never a rest
@@ -143,7 +144,7 @@ def test_rest_mean_is_the_mean_since_the_rest_began():
 
 
 def test_invalid_parameters_are_refused():
-    with pytest.raises(ValueError, match="rest_factor must not exceed motion_factor"):
-        StationaryParams(rest_factor=2.0, motion_factor=1.5)
-    with pytest.raises(ValueError, match="window_s"):
+    with pytest.raises(ParamError, match="enter_factor must not exceed exit_factor"):
+        StationaryParams(enter_factor=2.0, exit_factor=1.5)
+    with pytest.raises(ParamError, match=r"StationaryParams\.window_s: must be > 0"):
         StationaryParams(window_s=0.0)

@@ -12,8 +12,9 @@ import pytest
 import zenoh
 from daemon_helpers import free_port
 
-from sinsd import client
+from sinsd import client, conventions
 from sinsd.cli import main
+from sinsd.config import ZenohConfig
 from sinsd.samples import NavSolution
 from sinsd.transport import session as ts
 from sinsd.transport import wire
@@ -92,16 +93,22 @@ def test_keys_and_prefixes():
 
 
 def test_zenoh_settings():
-    conf = ts.zenoh_config(ts.ZenohSettings())
+    # The daemon's defaults are declared once, in [zenoh] (config.ZenohConfig).
+    with pytest.raises(TypeError):
+        ts.ZenohSettings()  # type: ignore[call-arg]
+    z = ZenohConfig()
+    conf = ts.zenoh_config(ts.ZenohSettings(z.mode, z.listen, z.connect, z.multicast_scouting))
     assert json.loads(conf.get_json("mode")) == "peer"
     assert json.loads(conf.get_json("listen/endpoints")) == ["tcp/127.0.0.1:7447"]
     assert json.loads(conf.get_json("scouting/multicast/enabled")) is False
+    assert ts.DEFAULT_ENDPOINT == client.DEFAULT_ENDPOINT == conventions.DEFAULT_ENDPOINT
+    assert z.listen == (conventions.DEFAULT_ENDPOINT,)
     c = ts.ZenohSettings.for_client()
-    assert c.listen == () and c.connect == (ts.DEFAULT_ENDPOINT,)
+    assert c.mode == "peer" and c.listen == () and c.connect == (ts.DEFAULT_ENDPOINT,)
     with pytest.raises(ts.TransportError, match="needs at least one connect"):
-        ts.zenoh_config(ts.ZenohSettings(mode="client", connect=()))
+        ts.zenoh_config(ts.ZenohSettings(mode="client", listen=(), connect=()))
     with pytest.raises(ts.TransportError, match="'router'"):
-        ts.zenoh_config(ts.ZenohSettings(mode="router"))
+        ts.zenoh_config(ts.ZenohSettings(mode="router", listen=z.listen, connect=()))
 
 
 # --- the client against a DaemonTransport in this process -------------------------------------
@@ -112,7 +119,7 @@ def served():
     """A DaemonTransport on a free port whose queries a thread answers like the daemon."""
     port = free_port()
     keys = ts.Keys(f"sinsd/unit{port}")
-    session = ts.open_session(ts.ZenohSettings(listen=(f"tcp/127.0.0.1:{port}",)))
+    session = ts.open_session(ts.ZenohSettings("peer", (f"tcp/127.0.0.1:{port}",), ()))
     pending: list[tuple[str, zenoh.Query]] = []
     cond = threading.Condition()
 
@@ -133,6 +140,8 @@ def served():
                 name, q = pending.pop(0)
             if name == "reset":
                 ts.reply_error(q, "refused")
+            elif name == "status":
+                ts.reply_json(q, keys.status, STATUS.to_dict())
             else:
                 ts.reply_json(q, keys.queryable(name), {"name": name, "payload": ts.query_text(q)})
 
@@ -144,6 +153,10 @@ def served():
         stop.set()
         th.join(2.0)
         tp.close()
+
+
+STATUS = client.Status(t_ns=123, state="running", aligned=True, prefix="sinsd/unit")
+"""What the fixture's status queryable answers."""
 
 
 def _wait_matching(pub, timeout_s=3.0):
@@ -197,7 +210,8 @@ def test_queries_reach_the_queryables(served):
     assert ok and v == {"name": "config", "payload": '{"a": 1}'}
     [(ok, v)] = client.query("reset", prefix=keys.prefix, connect=endpoint)
     assert not ok and v == {"error": "refused"}
-    assert client.query_status(keys.prefix, endpoint)["name"] == "status"
+    status = client.query_status(keys.prefix, endpoint)
+    assert isinstance(status, client.Status) and status == STATUS
 
 
 def test_status_without_a_daemon_fails_fast_with_a_message(capsys):
