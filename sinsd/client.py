@@ -266,5 +266,8 @@ def query_status(
     """The daemon's current status, or None when no daemon answered."""
     for ok, value in query("status", prefix=prefix, connect=connect, timeout_s=timeout_s):
         if ok and isinstance(value, dict):
-            return Status.from_dict(value)
+            try:
+                return Status.from_dict(value)
+            except ValueError:
+                continue  # not a sinsd status: another answer may be
     return None

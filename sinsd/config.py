@@ -20,6 +20,7 @@ import dataclasses
 import difflib
 import json
 import math
+import os
 import re
 import sys
 import textwrap
@@ -584,25 +585,47 @@ calibration or overrides set over Zenoh while the daemon runs are kept in the st
 directory (/var/lib/sinsd) and win over this file; `sinsd status` says which
 calibration is in use.
 
-Generated from the parameter declarations by `python -m sinsd.config`; a test keeps it
-equal to them."""
+Generated from the parameter declarations by `python -m sinsd.config > systemd/sinsd.toml`;
+a test keeps it equal to them."""
 
 
 def _toml_default(key: Key) -> str:
     return _toml_value(_show(key, key.default)) if key.default is not None else ""
 
 
-def example_toml() -> str:
-    """The documented configuration: every key, commented out, at its default."""
+SERVICE_EXAMPLE: Mapping[str, Any] = MappingProxyType(
+    {
+        "hardware.imu_spi_device": "/dev/spidev0.0",
+        "hardware.imu_drdy_chip": "/dev/gpiochip0",
+        "hardware.imu_drdy_line": 24,
+        "hardware.imu_rate_hz": 200.0,
+        "hardware.mag_spi_device": "/dev/spidev0.1",
+        "hardware.mag_rate_hz": 100.0,
+        "daemon.sched_priority": 40,
+    }
+)
+"""Keys ``systemd/sinsd.toml`` sets: the wiring to edit, and the unit's real-time priority
+(within its LimitRTPRIO)."""
+
+
+def example_toml(set_keys: Mapping[str, Any] = SERVICE_EXAMPLE) -> str:
+    """The documented configuration: every key with its default, commented out unless
+    ``set_keys`` (``section.key`` → value) sets it."""
     wrap = textwrap.TextWrapper(width=92, initial_indent="#     ", subsequent_indent="#     ")
     lines = [f"# {x}".rstrip() for x in _EXAMPLE_HEADER.splitlines()]
+    unknown = set(set_keys) - {k.path for t in KEYS.values() for k in t.values()}
+    if unknown:
+        raise ConfigError(f"example_toml: unknown keys {sorted(unknown)}")
     for section, table in KEYS.items():
         lines += ["", f"[{section}]"]
         lines += [f"# {x}" for x in textwrap.wrap(SECTION_DOCS[section], 90)]
         for name, key in table.items():
             s = key.spec
-            value = _toml_default(key)
-            assign = f"# {name} = {value}" if value else f"# {name} ="
+            if key.path in set_keys:
+                assign = f"{name} = {_toml_value(set_keys[key.path])}"
+            else:
+                value = _toml_default(key)
+                assign = f"# {name} = {value}" if value else f"# {name} ="
             unit = "° or °-based" if s.angular else s.unit
             unit = _DEG_UNITS.get(s.unit, unit)
             doc = s.doc + (f" [{unit}]" if unit else "")
@@ -765,6 +788,20 @@ def dump_toml(doc: Mapping[str, Mapping[str, Any]], note: str = "") -> str:
         lines.append(f"[{section}]")
         lines.extend(f"{key} = {_toml_value(value)}" for key, value in table.items())
     return "\n".join(lines) + "\n"
+
+
+def state_directory(cfg: Config, environ: Mapping[str, str] | None = None) -> Path:
+    """Where runtime state persists: ``daemon.state_directory``, else systemd's
+    ``$STATE_DIRECTORY`` (its first entry), else ``$XDG_STATE_HOME/sinsd``, else
+    ``~/.local/state/sinsd``."""
+    env = os.environ if environ is None else environ
+    if cfg.daemon.state_directory:
+        return Path(cfg.daemon.state_directory)
+    if env.get("STATE_DIRECTORY"):
+        return Path(env["STATE_DIRECTORY"].split(":")[0])
+    if env.get("XDG_STATE_HOME"):
+        return Path(env["XDG_STATE_HOME"]) / "sinsd"
+    return Path.home() / ".local" / "state" / "sinsd"
 
 
 _WILDCARD_HOSTS = {"0.0.0.0": "127.0.0.1", "[::]": "[::1]"}

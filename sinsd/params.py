@@ -131,7 +131,8 @@ def check(name: str, s: ParamSpec, typ: Any, value: Any, shown_scale: float = 1.
         if not isinstance(value, str):
             raise ParamError(f"{name}: expected a string, got {type(value).__name__} {value!r}")
         if s.choices and value not in s.choices:
-            raise ParamError(f"{name}: {value!r} is not one of {', '.join(s.choices)}")
+            known = ", ".join(c or '""' for c in s.choices)
+            raise ParamError(f"{name}: {value!r} is not one of {known}")
         return value
     origin = typing.get_origin(typ)
     if origin is tuple:
@@ -149,12 +150,13 @@ def check(name: str, s: ParamSpec, typ: Any, value: Any, shown_scale: float = 1.
 
 
 def _bounds(name: str, s: ParamSpec, v: float, scale: float) -> None:
+    shown = v if scale == 1.0 else v * scale
     if s.gt is not None and not v > s.gt:
-        raise ParamError(f"{name}: must be > {s.gt * scale:g}, got {v * scale!r}")
+        raise ParamError(f"{name}: must be > {s.gt * scale:g}, got {shown!r}")
     if s.ge is not None and not v >= s.ge:
-        raise ParamError(f"{name}: must be ≥ {s.ge * scale:g}, got {v * scale!r}")
+        raise ParamError(f"{name}: must be ≥ {s.ge * scale:g}, got {shown!r}")
     if s.le is not None and not v <= s.le:
-        raise ParamError(f"{name}: must be ≤ {s.le * scale:g}, got {v * scale!r}")
+        raise ParamError(f"{name}: must be ≤ {s.le * scale:g}, got {shown!r}")
 
 
 def validate(obj: Any) -> None:

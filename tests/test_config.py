@@ -84,17 +84,7 @@ mag_dip_tol_deg = 10
         ("[navigation\n", r"not valid TOML"),
         ("[attitude]\nobs_tilt_sigma_deg = 0\n", r"attitude\.obs_tilt_sigma_deg: must be > 0"),
         ('[hardware]\nimu_spi_device = "/dev/spi0"\n', r"hardware\.imu_spi_device: expected"),
-        pytest.param(
-            "[navigation]\nalign_min_s = 40.0\n",
-            r"navigation\.align_min_s: must not exceed",
-            marks=pytest.mark.xfail(
-                strict=True,
-                raises=AssertionError,
-                reason="sinsd bug: the cross-field ParamError 'NavigatorParams: align_min_s "
-                "must not exceed align_max_s' is not mapped to its key path by config._build",
-            ),
-            id="align_min_s-above-align_max_s",
-        ),
+        ("[navigation]\nalign_min_s = 40.0\n", r"navigation\.align_min_s: must not exceed"),
     ],
 )
 def test_errors_name_the_key_path(tmp_path, text, words):

@@ -222,12 +222,6 @@ def test_dead_reckoning_config_section():
             config.from_mapping({"dead_reckoning": text})
 
 
-@pytest.mark.xfail(
-    strict=True,
-    raises=AssertionError,
-    reason="sinsd bug: a cross-field ParamError ('StationaryParams: enter_factor must not "
-    "exceed exit_factor') is not mapped to its key path by config._build",
-)
 def test_rest_thresholds_out_of_order_name_the_key():
     with pytest.raises(
         config.ConfigError, match=r"dead_reckoning\.rest_enter_factor: must not exceed"

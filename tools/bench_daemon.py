@@ -43,6 +43,11 @@ _CLK_TCK = os.sysconf("SC_CLK_TCK")
 _POSE_HEAD = struct.Struct("<BBBxIQq")  # version, kind, frame, flags, seq, t_ns
 
 
+def _status(prefix: str, endpoint: str) -> dict | None:
+    st = query_status(prefix, endpoint, 2.0)
+    return None if st is None else st.to_dict()
+
+
 def _free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
@@ -111,9 +116,9 @@ def bench(imu_rate: float, mag_rate: float, duration_s: float, warmup_s: float) 
                 if time.monotonic() > deadline or proc.poll() is not None:
                     raise RuntimeError("the daemon did not come up and align within 30 s")
                 time.sleep(0.5)
-                st0 = query_status(prefix, endpoint, 2.0)
+                st0 = _status(prefix, endpoint)
             time.sleep(warmup_s)
-            st0 = query_status(prefix, endpoint, 2.0)
+            st0 = _status(prefix, endpoint)
             tids = st0["threads"]
             cpu0 = (_cpu_s(proc.pid), _cpu_s(proc.pid, tids["loop"]))
             world0 = _cpu_s(proc.pid, tids["sim_world"]) if "sim_world" in tids else 0.0
@@ -126,7 +131,7 @@ def bench(imu_rate: float, mag_rate: float, duration_s: float, warmup_s: float) 
             busy1, self1 = _machine_busy_s(), time.process_time()
             cpu1 = (_cpu_s(proc.pid), _cpu_s(proc.pid, tids["loop"]))
             world1 = _cpu_s(proc.pid, tids["sim_world"]) if "sim_world" in tids else 0.0
-            st1 = query_status(prefix, endpoint, 2.0)
+            st1 = _status(prefix, endpoint)
         finally:
             session.close()
             proc.send_signal(signal.SIGTERM)

@@ -21,6 +21,8 @@ import numpy as np
 
 from sinsd import config
 from sinsd.nav.navigator import Navigator
+from sinsd.pipeline import Pipeline
+from sinsd.samples import ImuSample, MagSample
 from sinsd.sim.sensor_errors import Adis16470Errors, MagneticEnvironment
 from sinsd.sim.trajectory import make_trajectory, render_truth
 
@@ -42,13 +44,17 @@ def main(argv: list[str] | None = None) -> int:
     mag = MagneticEnvironment().field_b_uT(truth.t_s, truth.q_nb, truth.p_n_m)
     t_ns = (1_000_000_000 + np.rint(truth.t_s * 1e9)).astype(np.int64)
     rows = [
-        (int(t), tuple(w), tuple(a), tuple(m) if k % args.mag_divider == 0 else None)
+        (
+            ImuSample(int(t), tuple(w), tuple(a)),
+            MagSample(int(t), tuple(m)) if k % args.mag_divider == 0 else None,
+        )
         for k, (t, w, a, m) in enumerate(zip(t_ns, omega, f, mag, strict=True))
     ]
-    nav = Navigator(config.navigator_params(config.load(None)))
+    nav = Navigator(config.load(None).navigation)
+    pipeline = Pipeline(nav, imu_period_s=1.0 / args.rate_hz)
     k = 0
     while not nav.aligned and k < len(rows):
-        _feed(nav, rows[k])
+        _feed(pipeline, rows[k])
         k += 1
     if not nav.aligned:
         print("navigator never aligned: run longer", file=sys.stderr)
@@ -63,24 +69,17 @@ def main(argv: list[str] | None = None) -> int:
     if count_array_allocations is not None:
         with count_array_allocations() as c:
             for r in alloc_rows:
-                _feed(nav, r)
+                _feed(pipeline, r)
         allocs = f"{c.count / len(alloc_rows):.3f}"
     else:
         for r in alloc_rows:
-            _feed(nav, r)
+            _feed(pipeline, r)
     t0 = time.perf_counter()
     for r in timed:
-        _feed(nav, r)
+        _feed(pipeline, r)
     elapsed = time.perf_counter() - t0
     per_step_us = elapsed / len(timed) * 1e6
     load = per_step_us * 1e-6 * args.rate_hz
-    c = nav.counters
-    if c.imu_out_of_order or c.mag_out_of_order:
-        print(
-            f"warning: {c.imu_out_of_order} IMU and {c.mag_out_of_order} field samples "
-            "dropped as out of order",
-            file=sys.stderr,
-        )
     print(
         f"navigator: {len(timed)} steps at {args.rate_hz:g} Hz, {per_step_us:.1f} µs/step "
         f"({100 * load:.0f} % of one core at that rate), array allocations/step {allocs}"
@@ -88,11 +87,12 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
-def _feed(nav: Navigator, row) -> None:
-    t, w, a, m = row
+def _feed(pipeline: Pipeline, row) -> None:
+    # Through the pipeline, as the daemon and replay run it (its checks are part of a step).
+    s, m = row
     if m is not None:
-        nav.push_mag(t, m)
-    nav.step_imu(t, w, a)
+        pipeline.mag(m)
+    pipeline.imu(s)
 
 
 if __name__ == "__main__":

@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import io
 import math
-from collections.abc import Iterable
+from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, replace
 from pathlib import Path
 
@@ -22,8 +22,9 @@ import numpy as np
 from sinsd import config
 from sinsd.nav.magcal import MagCalibration, fit_ellipsoid
 from sinsd.nav.navigator import Navigator, NavigatorParams
+from sinsd.pipeline import NullSink, Pipeline
 from sinsd.recording import SensorRow, read_pose_csv, read_sensor_csv
-from sinsd.samples import NavFlags
+from sinsd.samples import ImuSample, MagSample, NavFlags
 
 
 @dataclass(frozen=True, eq=False)
@@ -53,19 +54,25 @@ class Trace:
         return (self.flags & int(flag)) > 0
 
 
+def _samples(rows: Iterable[SensorRow]) -> Iterator[ImuSample | MagSample]:
+    for row in rows:
+        if row.mag_s_uT is not None:
+            yield MagSample(row.t_ns, row.mag_s_uT)
+        if row.omega_s_rad_s is not None:
+            yield ImuSample(row.t_ns, row.omega_s_rad_s, row.f_s_m_s2)
+
+
 def run_rows(params: NavigatorParams, rows: Iterable[SensorRow]) -> Trace:
-    """The navigator over sensor-CSV rows, recording a :class:`Trace`."""
+    """The navigator over sensor-CSV rows (through the pipeline), recording a :class:`Trace`."""
     nav = Navigator(params)
     dr = nav.dr
     t, q, p, v, pv, fl, ar, a, vu, d = ([] for _ in range(10))
-    for row in rows:
-        if row.mag_s_uT is not None:
-            nav.push_mag(row.t_ns, row.mag_s_uT)
-        if row.omega_s_rad_s is None:
-            continue
-        sol = nav.step_imu(row.t_ns, row.omega_s_rad_s, row.f_s_m_s2)
-        if sol is None:
-            continue
+
+    class Collect(NullSink):
+        def solution(self, sol, s) -> None:
+            record(sol)
+
+    def record(sol) -> None:
         t.append(sol.t_ns * 1e-9)
         q.append(sol.q_nb.copy())
         p.append(sol.p_n_m.copy())
@@ -76,6 +83,8 @@ def run_rows(params: NavigatorParams, rows: Iterable[SensorRow]) -> Trace:
         a.append(tuple(dr.a_n_m_s2))
         vu.append(tuple(dr.v_unruled_n_m_s))
         d.append(tuple(dr.drift.offset_n_m_s2))
+
+    Pipeline(nav, Collect()).feed(_samples(rows))
     arrays = [np.array(x, dtype=float).reshape(-1, 3) for x in (p, v, pv, ar, a, vu, d)]
     return Trace(
         t_s=np.array(t),
@@ -117,7 +126,7 @@ def simulated_chair(
     workdir: Path, seed: int, duration_s: float, scenario: str = "chair"
 ) -> tuple[Path, Path]:
     """Sensor and truth CSVs of a simulated run in ``workdir`` (reused if present)."""
-    from sinsd.acquire import simulate_to_csv
+    from sinsd.daemon.simulate import simulate_to_csv
 
     workdir.mkdir(parents=True, exist_ok=True)
     sensors = workdir / f"{scenario}_{seed}_{duration_s:g}s.sensors.csv"
@@ -144,7 +153,7 @@ def navigator_params(
 ) -> NavigatorParams:
     """The configuration's navigator parameters (defaults without a file), with a
     magnetometer calibration and ``DeadReckoningParams`` fields replaced."""
-    params = config.navigator_params(config.load(config_path))
+    params = config.load(config_path).navigation
     if cal is not None:
         params = replace(params, mag_hard_iron_uT=cal.hard_iron_uT, mag_soft_iron=cal.soft_iron)
     if dr_changes:

@@ -116,7 +116,7 @@ class NavigatorParams:
     def __post_init__(self) -> None:
         validate(self)
         if self.align_min_s > self.align_max_s:
-            raise ParamError("NavigatorParams: align_min_s must not exceed align_max_s")
+            raise ParamError("NavigatorParams.align_min_s: must not exceed align_max_s")
 
 
 @dataclass(slots=True)

@@ -75,7 +75,7 @@ class StationaryParams:
     def __post_init__(self) -> None:
         validate(self)
         if self.enter_factor > self.exit_factor:
-            raise ParamError("StationaryParams: enter_factor must not exceed exit_factor")
+            raise ParamError("StationaryParams.enter_factor: must not exceed exit_factor")
         if not self.max_rate_hz * self.window_s >= 2.0:
             raise ParamError("StationaryParams: max_rate_hz · window_s must be at least 2")
 
