@@ -144,7 +144,9 @@ def test_rest_mean_is_the_mean_since_the_rest_began():
 
 
 def test_invalid_parameters_are_refused():
-    with pytest.raises(ParamError, match=r"StationaryParams\.enter_factor: must not exceed exit_factor"):
+    with pytest.raises(
+        ParamError, match=r"StationaryParams\.enter_factor: must not exceed exit_factor"
+    ):
         StationaryParams(enter_factor=2.0, exit_factor=1.5)
     with pytest.raises(ParamError, match=r"StationaryParams\.window_s: must be > 0"):
         StationaryParams(window_s=0.0)
