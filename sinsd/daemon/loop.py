@@ -278,13 +278,24 @@ class Daemon:
             self._loop.remove_reader(line.fileno())
 
     def _on_mag_readable(self) -> None:
+        self._read_mag(edge=True)
+
+    def _on_mag_timer(self) -> None:
+        self._mag_timer = None
+        self._read_mag(edge=False)
+
+    def _read_mag(self, *, edge: bool) -> None:
+        """The RM3100 on its DRDY edge or at its poll time: the same driver calls as
+        ``run_sync``; then the next poll (a fallback check with a DRDY line) is timed."""
         sensors = self.sensors
         if sensors is None or sensors.mag is None:
             return
+        mag = sensors.mag
         try:
-            m = sensors.mag.on_edges()
+            m = mag.on_edges() if edge else mag.poll()
         except HardwareError as exc:
-            self._remove_reader(sensors.mag.drdy)
+            if edge:
+                self._remove_reader(mag.drdy)
             self._fail(exc)
             return
         if m is not None:
@@ -299,21 +310,6 @@ class Daemon:
         self._mag_timer = self._loop.call_at(
             self.sensors.mag.next_poll_ns / NS_PER_S, self._on_mag_timer
         )
-
-    def _on_mag_timer(self) -> None:
-        self._mag_timer = None
-        sensors = self.sensors
-        if sensors is None or sensors.mag is None:
-            return
-        try:
-            m = sensors.mag.poll()
-        except HardwareError as exc:
-            self._fail(exc)
-            return
-        if m is not None:
-            assert self.pipeline is not None
-            self.pipeline.mag(m)
-        self._schedule_mag_poll()
 
     # -- status --
 
