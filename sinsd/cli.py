@@ -81,6 +81,14 @@ def cmd_replay(args: argparse.Namespace) -> int:
         f"{pc.mag_duplicate + pc.mag_out_of_order} field; time gaps {pc.time_gaps}" + gaps,
         file=sys.stderr,
     )
+    dropped = pc.imu_duplicate + pc.imu_out_of_order + pc.mag_duplicate + pc.mag_out_of_order
+    if args.strict and (pc.time_gaps or dropped):
+        print(
+            f"replay: --strict: {pc.time_gaps} time gaps (longest {pc.longest_gap_s:.3f} s) "
+            f"and {dropped} duplicate or out-of-order samples in {args.input}",
+            file=sys.stderr,
+        )
+        return 2
     if not nav.aligned:
         print(
             "replay: warning: the recording never completed the initial alignment "
@@ -387,6 +395,11 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument(
         "--truth",
         help="truth CSV (from `sinsd simulate --truth`): report the attitude error against it",
+    )
+    r.add_argument(
+        "--strict",
+        action="store_true",
+        help="exit 2 if the input has any time gap or duplicate or out-of-order sample",
     )
     r.set_defaults(func=cmd_replay)
 

@@ -285,6 +285,8 @@ SECTIONS: Mapping[str, tuple[_Part, ...]] = MappingProxyType(
                     "align_gyro_tol_rad_s",
                     "align_acc_tol_m_s2",
                     "mag_max_age_s",
+                    "max_gap_s",
+                    "realign_gap_s",
                 ),
             ),
         ),

@@ -78,6 +78,10 @@ class NavFlags(enum.IntFlag):
     """Velocity constant too long: taken for a stop and zeroed (dead reckoning)."""
     ACC_WITHHELD = 1 << 17
     """Accelerometer kept out of the attitude while the vehicle moves (dead reckoning)."""
+    DR_INVALID = 1 << 18
+    """Velocity and position not re-established since an input gap longer than
+    ``navigation.max_gap_s`` (position frozen over the gap, its variance inflated,
+    velocity unknown); cleared at the next rest."""
 
 
 def _zeros(n: int) -> np.ndarray:

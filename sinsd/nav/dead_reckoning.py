@@ -35,6 +35,7 @@ from sinsd.samples import NavFlags
 _ZERO3 = (0.0, 0.0, 0.0)
 _AT_REST = int(NavFlags.AT_REST)
 _VELOCITY_SET = int(NavFlags.ZUPT | NavFlags.DR_TURN | NavFlags.DR_VEL_ZEROED)
+_INVALID = int(NavFlags.DR_INVALID)
 
 
 @dataclass(frozen=True, slots=True)
@@ -152,6 +153,8 @@ class DeadReckoning:
         self._a_rest_n = [0.0, 0.0, 0.0]
         self.rests = 0
         """Rest periods begun since ``start``."""
+        self.invalid = False
+        """Velocity and position unknown since an input gap, until the next rest."""
 
     def reset(self) -> None:
         """Forget everything, the detector's window included."""
@@ -161,6 +164,27 @@ class DeadReckoning:
         self.uncertainty.reset()
         self.at_rest = False
         self.rests = 0
+        self.invalid = False
+
+    def bridge_gap(self, gap_s: float, p_n_m: object, v_n_m_s: object, p_var_m2: object) -> int:
+        """An input gap too long to integrate: position frozen over it with its variance
+        grown by what the last velocity could have carried it, velocity unknown (zero,
+        with its variance) until the next rest re-establishes it. Returns the flag bits."""
+        sd, unc = self.strapdown, self.uncertainty
+        v = sd.v_n_m_s
+        speed2 = v[0] * v[0] + v[1] * v[1] + v[2] * v[2]
+        P = unc.P
+        # Unknown motion during the gap: the last speed, and the uncertainty it had.
+        P[0] += (speed2 + P[3]) * gap_s * gap_s
+        P[3] += speed2
+        P[1] = P[2] = P[4] = 0.0
+        sd.set_velocity_zero()
+        self.invalid = True
+        pos = sd.p_n_m
+        p_n_m[0], p_n_m[1], p_n_m[2] = pos[0], pos[1], pos[2]
+        v_n_m_s[0] = v_n_m_s[1] = v_n_m_s[2] = 0.0
+        p_var_m2[0] = p_var_m2[1] = p_var_m2[2] = P[0]
+        return _INVALID
 
     def start(
         self,
@@ -281,4 +305,7 @@ class DeadReckoning:
             p_var_m2[0] = p_var_m2[1] = p_var_m2[2] = var
         if at_rest:
             bits |= _AT_REST
+            self.invalid = False
+        if self.invalid:
+            bits |= _INVALID
         return bits

@@ -108,6 +108,16 @@ class NavigatorParams:
     mag_max_age_s: float = param(
         0.05, unit="s", gt=0, doc="a field sample older than this at its IMU step is dropped"
     )
+    max_gap_s: float = param(
+        0.5,
+        unit="s",
+        gt=0,
+        doc="longest IMU input gap integrated as a step (attitude carried by the gyro); "
+        "beyond it velocity is unknown and position frozen over the gap until the next rest",
+    )
+    realign_gap_s: float = param(
+        10.0, unit="s", gt=0, doc="an IMU input gap this long restarts the initial alignment"
+    )
     ekf: ArticleEkfParams = field(default_factory=ArticleEkfParams)
     gating: GatingParams = field(default_factory=GatingParams)
     wahba: WahbaParams = field(default_factory=WahbaParams)
@@ -135,6 +145,10 @@ class NavCounters:
     wahba_fallbacks: int = 0
     rests: int = 0
     """Rest periods the stationary detector found after the alignment."""
+    gaps_bridged: int = 0
+    """Input gaps longer than ``max_gap_s``: velocity and position invalid until a rest."""
+    realignments: int = 0
+    """Input gaps longer than ``realign_gap_s``: the alignment started over."""
     acc_withheld: int = 0
     """Steps whose attitude went without the accelerometer because the vehicle moved."""
 
@@ -195,6 +209,7 @@ class Navigator:
         self._mag_pending = False
         self._missed = False
         self._age_limit_ns = int(params.mag_max_age_s * 1e9)
+        self._realign_gap_ns = round(params.realign_gap_s * 1e9)
         self._t_prev_ns = -1
         self._nominal_dt_s = 0.0
         self._dr = params.dead_reckoning.enabled
@@ -269,6 +284,13 @@ class Navigator:
         self.counters.imu_steps += 1
         sol = self.solution
         sol.t_ns = t_ns
+        if self._aligned and dt_ns > self._realign_gap_ns:
+            # Too long without input for anything to be carried over: start again.
+            self.counters.realignments += 1
+            self.reset()
+            self._t_prev_ns = t_ns
+            dt_ns = 0
+            sol.t_ns = t_ns
         if not self._aligned:
             self._align_step(t_ns, dt_ns)
             return sol
@@ -490,7 +512,10 @@ class Navigator:
         quat.positive(filt.q_nb, out=sol.q_nb)
         sol.omega_b_rad_s[:] = filt.omega_b_rad_s
         filt.attitude_variance_n(sol.att_var_rad2)
-        if self._dr:
+        if self._dr and dt_s > p.max_gap_s:
+            c.gaps_bridged += 1
+            flags |= self.dr.bridge_gap(dt_s, sol.p_n_m, sol.v_n_m_s, sol.p_var_m2)
+        elif self._dr:
             flags |= self.dr.step(
                 t_ns,
                 dt_s,
