@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from types import SimpleNamespace
 
 import numpy as np
 from test_dead_reckoning import RATE, REST, chair, during, stream
@@ -38,15 +39,14 @@ def run_with_gap(gap_from_s: float, gap_s: float, params=None):
             continue
         pipe.mag(mag_sample(s, k))
         pipe.imu(imu_sample(s, k))
-    t = np.array(sink.t) - s.t_ns[0] * 1e-9
-    return (
-        nav,
-        pipe,
-        t,
-        np.array(sink.p),
-        np.array(sink.v),
-        np.array(sink.pvar),
-        np.array(sink.flags),
+    return SimpleNamespace(
+        nav=nav,
+        pipe=pipe,
+        t=np.array(sink.t) - s.t_ns[0] * 1e-9,
+        p=np.array(sink.p),
+        v=np.array(sink.v),
+        pvar=np.array(sink.pvar),
+        flags=np.array(sink.flags),
     )
 
 
@@ -56,7 +56,8 @@ def has(flags, flag):
 
 def test_a_long_gap_while_moving_freezes_position_and_invalidates_until_the_next_rest():
     # 1 s lost in the middle of the first push (4–7 s), at its fastest.
-    nav, pipe, t, p, v, pvar, flags = run_with_gap(5.0, 1.0)
+    r = run_with_gap(5.0, 1.0)
+    nav, pipe, t, p, v, pvar, flags = r.nav, r.pipe, r.t, r.p, r.v, r.pvar, r.flags
     after = int(np.searchsorted(t, 6.0))
     before = after - 1
     assert pipe.counters.time_gaps == 1 and abs(pipe.gaps[0].length_s - 1.0) < 0.01
@@ -76,7 +77,8 @@ def test_a_long_gap_while_moving_freezes_position_and_invalidates_until_the_next
 
 
 def test_a_short_gap_is_integrated_and_flagged():
-    nav, pipe, t, p, v, pvar, flags = run_with_gap(5.0, 0.1)
+    r = run_with_gap(5.0, 0.1)
+    nav, pipe, t, p, flags = r.nav, r.pipe, r.t, r.p, r.flags
     after = int(np.searchsorted(t, 5.1))
     assert pipe.counters.time_gaps == 1
     assert nav.counters.gaps_bridged == 0
@@ -90,7 +92,8 @@ def test_a_very_long_gap_restarts_the_alignment():
     # A gap longer than realign_gap_s in the second rest: the navigator aligns again at
     # the next rest long enough (12.6–13.9 s).
     params = dataclasses.replace(chair(), realign_gap_s=0.5)
-    nav, pipe, t, p, v, pvar, flags = run_with_gap(8.0, 0.6, params)
+    r = run_with_gap(8.0, 0.6, params)
+    nav, t, p, pvar, flags = r.nav, r.t, r.p, r.pvar, r.flags
     after = int(np.searchsorted(t, 8.6))
     assert nav.counters.realignments == 1
     assert not has(flags[after], NavFlags.ALIGNED)
