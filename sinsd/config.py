@@ -141,6 +141,38 @@ class ZenohConfig:
     )
     multicast_scouting: bool = param(False, doc="UDP multicast discovery (224.0.0.224:7446)")
     prefix: str = param("", doc="key prefix; empty: sinsd/<hostname>")
+    control: str = param(
+        "local",
+        choices=("local", "off", "open"),
+        doc="who may use <prefix>/@cfg/config, calibration and reset: local: only processes "
+        "that may open control_socket (Zenoh's access control hides them from every network "
+        "link); off: nobody (no such queryables); open: anyone the transport admits (logged "
+        "as a warning). Status and the data streams stay readable by anyone the transport "
+        "admits",
+    )
+    control_socket: str = param(
+        "",
+        path=True,
+        doc="the Unix socket of control = local (mode 0600); empty: <prefix, '/' as "
+        "'_'>.sock in $RUNTIME_DIRECTORY (systemd), else $XDG_RUNTIME_DIR/sinsd, else "
+        "/tmp/sinsd-<uid> (created 0700)",
+    )
+    control_tls: bool = param(
+        False,
+        doc="control = local also answers over tls/ links, whose peers hold a certificate "
+        "of tls_root_ca_certificate (a fleet's router, whose access control then names who "
+        "may reach the control keys)",
+    )
+    tls_root_ca_certificate: str = param(
+        "",
+        path=True,
+        doc="PEM CA certificate of the fleet; with tls_certificate and tls_private_key, "
+        "tls/ endpoints use mutual TLS (each side checks the other's certificate)",
+    )
+    tls_certificate: str = param(
+        "", path=True, doc="PEM certificate the daemon presents on tls/ endpoints"
+    )
+    tls_private_key: str = param("", path=True, doc="PEM (PKCS#8) private key of tls_certificate")
 
     def __post_init__(self) -> None:
         validate(self)
@@ -162,7 +194,18 @@ class DaemonConfig:
         1.0, unit="s", ge=0.05, le=3600.0, doc="status publication period"
     )
     imu_timeout_s: float = param(
-        5.0, unit="s", gt=0, doc="exit with an error after this long without an IMU sample"
+        5.0,
+        unit="s",
+        gt=0,
+        doc="exit with an error (naming the cause the counters show) after this long "
+        "without a usable IMU sample",
+    )
+    stall_s: float = param(
+        0.1,
+        unit="s",
+        gt=0,
+        doc="the sampling loop late by this much behind the data-ready edges (samples "
+        "missed) counts as a stall: logged and shown in status",
     )
     state_directory: str = param(
         "",

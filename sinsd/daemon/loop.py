@@ -33,7 +33,7 @@ from typing import Any
 from sinsd.config import ConfigError
 from sinsd.conventions import NS_PER_S
 from sinsd.daemon import realtime
-from sinsd.daemon.control import Settings
+from sinsd.daemon.control import Settings, reset_requested, zenoh_access
 from sinsd.daemon.factory import HardwareFactory, Sensors, SimFactory, open_sensors
 from sinsd.daemon.health import Health
 from sinsd.daemon.publish import Publisher
@@ -43,11 +43,12 @@ from sinsd.pipeline import Pipeline
 from sinsd.transport import status as st
 from sinsd.transport.sdnotify import SdNotifier
 from sinsd.transport.session import (
+    RESET_REQUEST,
     DaemonTransport,
     Keys,
     TransportError,
-    ZenohSettings,
     default_prefix,
+    is_exact,
     open_session,
     query_text,
     reply_error,
@@ -87,6 +88,8 @@ class Daemon:
             self.keys = Keys(cfg.zenoh.prefix or default_prefix())
         except TransportError as exc:
             raise ConfigError(f"{cfg.source}: zenoh.prefix: {exc}") from None
+        # Who may change the daemon, checked before anything is opened.
+        self.zenoh_settings, self.control = zenoh_access(cfg, self.keys, environ)
         self.sensors: Sensors | None = None
         self.transport: DaemonTransport | None = None
         self.pipeline: Pipeline | None = None
@@ -126,14 +129,21 @@ class Daemon:
                 d.publish_rate_hz,
                 imu_rate,
             )
-        z = cfg.zenoh
-        settings = ZenohSettings(z.mode, z.listen, z.connect, z.multicast_scouting)
+        settings = self.zenoh_settings
         session = open_session(settings)
         try:
-            self.transport = tp = DaemonTransport(session, self.keys, self._on_query)
+            self.transport = tp = DaemonTransport(
+                session, self.keys, self._on_query, self.control.queryables
+            )
         except BaseException:
             session.close()
             raise
+        if self.control.mode == "open":
+            log.warning(
+                "[zenoh] control = 'open': anyone the transport admits may reconfigure, "
+                "recalibrate or reset this daemon"
+            )
+        log.info("control queryables (%s/@cfg): %s", self.keys.prefix, self.control.describe())
         self.publisher = Publisher(
             cfg.navigation.frame,
             pose_put=tp.pose.put,
@@ -247,14 +257,24 @@ class Daemon:
     def _on_imu_readable(self) -> None:
         t_wake = time.monotonic_ns()
         assert self.sensors is not None and self.pipeline is not None
+        sensors = self.sensors
         try:
-            s = self.sensors.read_imu()
+            s = sensors.read_imu()
         except HardwareError as exc:
-            self._remove_reader(self.sensors.imu.drdy)
-            self._fail(exc)
+            # Out of service and re-probed; the status task ends the daemon only after
+            # imu_timeout_s without a usable sample.
+            self._remove_reader(sensors.imu.drdy)
+            sensors.imu_failed(exc)
+            log.warning("ADIS16470 out of service, re-probing: %s", exc)
+            self._call_at_ns(sensors.imu_retry_ns, self._retry_imu)
             return
         if s is None:
             return  # a spurious wake-up or a dropped burst, counted
+        if s.missed and self.pipeline.last_imu_ns >= 0:
+            stall_s = self.cfg.daemon.stall_s
+            gap_s = sensors.note_missed(s, self.pipeline.last_imu_ns, stall_s)
+            if gap_s > stall_s:
+                log.warning("sampling loop stalled %.3f s: %d samples missed", gap_s, s.missed)
         try:
             assert self.publisher is not None
             self.publisher.t_wake_ns = t_wake
@@ -272,6 +292,33 @@ class Daemon:
             self._stall_after_ns = 0
             log.warning("test hook: stalling the sampling loop for %g s", self._stall_s)
             time.sleep(self._stall_s)
+
+    def _call_at_ns(self, t_ns: int, fn: Any) -> None:
+        assert self._loop is not None
+        self._loop.call_at(t_ns / NS_PER_S, fn)
+
+    def _retry_imu(self) -> None:
+        sensors = self.sensors
+        if sensors is None or self._loop is None:
+            return
+        if sensors.restart_imu():
+            log.info("ADIS16470 back in service")
+            assert sensors.imu.drdy is not None
+            self._loop.add_reader(sensors.imu.drdy.fileno(), self._on_imu_readable)
+        else:
+            self._call_at_ns(sensors.imu_retry_ns, self._retry_imu)
+
+    def _retry_mag(self) -> None:
+        sensors = self.sensors
+        if sensors is None or sensors.mag is None or self._loop is None:
+            return
+        if sensors.restart_mag():
+            log.info("RM3100 back in service")
+            if sensors.mag.drdy is not None:
+                self._loop.add_reader(sensors.mag.drdy.fileno(), self._on_mag_readable)
+            self._schedule_mag_poll()
+        else:
+            self._call_at_ns(sensors.mag_retry_ns, self._retry_mag)
 
     def _remove_reader(self, line: Any) -> None:
         if self._loop is not None and line is not None:
@@ -291,12 +338,19 @@ class Daemon:
         if sensors is None or sensors.mag is None:
             return
         mag = sensors.mag
+        if sensors.mag_off:
+            return
         try:
             m = mag.on_edges() if edge else mag.poll()
         except HardwareError as exc:
-            if edge:
-                self._remove_reader(mag.drdy)
-            self._fail(exc)
+            # Navigation goes on with gyro and accelerometer; the chip is re-probed.
+            self._remove_reader(mag.drdy)
+            if self._mag_timer is not None:
+                self._mag_timer.cancel()
+                self._mag_timer = None
+            sensors.mag_failed(exc)
+            log.warning("RM3100 off, re-probing: %s", exc)
+            self._call_at_ns(sensors.mag_retry_ns, self._retry_mag)
             return
         if m is not None:
             assert self.pipeline is not None
@@ -372,16 +426,27 @@ class Daemon:
             if name == "status":
                 reply_json(query, keys.status, self.status().to_dict())
             elif name == "reset":
+                # Only the explicit request on the exact key: a get, or a wildcard such as
+                # sinsd/*/@cfg/*, resets nothing.
+                if not (is_exact(query, keys.reset) and reset_requested(text)):
+                    reply_error(
+                        query,
+                        f"reset: send the payload {RESET_REQUEST.decode()} to {keys.reset} "
+                        "itself; a get without it, or on a wildcard, resets nothing",
+                    )
+                    return
                 assert self.pipeline is not None and self.pipeline.nav is not None
                 self.pipeline.nav.reset()
                 log.info("reset requested over zenoh: redoing the initial alignment")
                 reply_json(query, keys.reset, {"reset": True})
             elif name == "config":
                 if text:
+                    self._exact_for_set(query, keys.config)
                     self._restart_navigator(self.settings.set_config(text))
                 reply_json(query, keys.config, self.settings.config_doc())
             elif name == "calibration":
                 if text:
+                    self._exact_for_set(query, keys.calibration)
                     self._restart_navigator(self.settings.set_calibration(text))
                 reply_json(query, keys.calibration, self.settings.calibration_doc())
             else:
@@ -392,6 +457,14 @@ class Daemon:
             log.exception("query %s failed", name)
             with contextlib.suppress(Exception):
                 reply_error(query, f"{name}: internal error: {exc!r}")
+
+    @staticmethod
+    def _exact_for_set(query: Any, key: str) -> None:
+        """A set must name its key: one wildcard query must not change every daemon."""
+        if not is_exact(query, key):
+            raise ConfigError(
+                f"a set must be sent to {key} itself, not to {query.key_expr}; nothing changed"
+            )
 
     def _restart_navigator(self, cfg: Any) -> None:
         assert self.pipeline is not None

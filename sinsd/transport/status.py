@@ -50,6 +50,14 @@ class ImuHealth:
     out_of_order: int = 0
     time_gaps: int = 0
     longest_gap_s: float = 0.0
+    failures: int = 0
+    """Reads the driver gave up on: the chip was taken out and re-probed."""
+    restarts: int = 0
+    off: str = ""
+    """Why the IMU is out of service now ("" while it is read)."""
+    loop_stalls: int = 0
+    """Times the sampling loop fell behind the data-ready edges (samples missed)."""
+    longest_stall_s: float = 0.0
 
 
 @dataclass(slots=True)
@@ -67,6 +75,30 @@ class MagHealth:
     out_of_order: int = 0
     t_sigma_us_mean: float | None = None
     t_sigma_us_max: float = 0.0
+    failures: int = 0
+    restarts: int = 0
+    off: str = ""
+    """Why the magnetometer is off now ("" while it is read)."""
+
+
+@dataclass(slots=True)
+class Window:
+    """Rates and counts over the last ``span_s`` seconds (a sliding window)."""
+
+    span_s: float = 0.0
+    imu_hz: float = 0.0
+    mag_hz: float = 0.0
+    pose_hz: float = 0.0
+    imu_missed: int = 0
+    imu_corrupt: int = 0
+    imu_bus_errors: int = 0
+    imu_failures: int = 0
+    mag_bus_errors: int = 0
+    mag_failures: int = 0
+    time_gaps: int = 0
+    loop_stalls: int = 0
+    acc_rejected: float | None = None
+    mag_rejected: float | None = None
 
 
 @dataclass(slots=True)
@@ -122,8 +154,11 @@ class Status:
     """CLOCK_MONOTONIC of the report."""
     wall_ns: int = 0
     uptime_s: float = 0.0
-    state: str = "aligning"
-    """``aligning`` (keep the robot still) or ``running``."""
+    state: str = "starting"
+    """``starting`` (no IMU sample yet), ``aligning`` (keep the robot still), ``running``,
+    or ``degraded`` (running, with ``reasons``)."""
+    reasons: list[str] = field(default_factory=list)
+    """What is wrong now, worst first (empty while all is well)."""
     aligned: bool = False
     flags: int = 0
     """NavFlags of the newest pose."""
@@ -132,6 +167,8 @@ class Status:
     sensors: str = ""
     rates_hz: Rates = field(default_factory=Rates)
     missed_samples: int = 0
+    window_1s: Window = field(default_factory=Window)
+    window_10s: Window = field(default_factory=Window)
     imu: ImuHealth = field(default_factory=ImuHealth)
     mag: MagHealth | None = None
     navigator: dict[str, int] = field(default_factory=dict)
