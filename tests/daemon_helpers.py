@@ -29,17 +29,43 @@ def write_config(path: Path, port: int, state_dir: Path, extra: str = "") -> Pat
     return path
 
 
+def daemon_cmd(config: Path, scenario: str = "static", *extra: str) -> list[str]:
+    """``sinsd run --sim SCENARIO --config CONFIG`` (the package's CLI, this interpreter)."""
+    cmd = [sys.executable, "-m", "sinsd", "run", "--sim", scenario, "--config", str(config)]
+    return [*cmd, *extra]
+
+
+def _env(env: dict[str, str] | None) -> dict[str, str]:
+    return {**os.environ, "PYTHONUNBUFFERED": "1", **(env or {})}
+
+
 def start_daemon(
     config: Path, scenario: str = "static", env: dict[str, str] | None = None, *extra: str
 ) -> subprocess.Popen[str]:
-    cmd = [sys.executable, "-m", "sinsd", "run", "--sim", scenario, "--config", str(config)]
+    """The daemon in the background; stop it with :func:`stop`."""
     return subprocess.Popen(
-        [*cmd, *extra],
+        daemon_cmd(config, scenario, *extra),
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
-        env={**os.environ, "PYTHONUNBUFFERED": "1", **(env or {})},
+        env=_env(env),
     )
+
+
+def run_daemon(
+    config: Path, scenario: str = "static", *extra: str, timeout_s: float = 30.0
+) -> tuple[int, str, float]:
+    """The daemon to its end (a start-up failure, or ``--duration``): (exit status, stderr,
+    seconds it took). A hang past ``timeout_s`` fails the test (subprocess.TimeoutExpired)."""
+    t0 = time.monotonic()
+    proc = subprocess.run(
+        daemon_cmd(config, scenario, *extra),
+        capture_output=True,
+        text=True,
+        timeout=timeout_s,
+        env=_env(None),
+    )
+    return proc.returncode, proc.stderr, time.monotonic() - t0
 
 
 def stop(proc: subprocess.Popen[str], timeout_s: float = 5.0) -> tuple[int, float, str]:

@@ -102,3 +102,94 @@ def test_version(capsys):
         main(["--version"])
     assert exc.value.code == 0
     assert __version__ in capsys.readouterr().out
+
+
+def test_replay_reports_what_the_pipeline_dropped_and_the_gaps(recording, tmp_path, capsys):
+    path, _, s = recording
+    rows = path.read_text().splitlines()
+    # Repeat one IMU row and cut 50 ms out of the recording.
+    k = 100
+    edited = [*rows[: k + 1], rows[k], *rows[k + 1 : 150], *rows[155:]]
+    bad = tmp_path / "edited.csv"
+    bad.write_text("\n".join(edited) + "\n")
+    out = tmp_path / "poses.csv"
+    assert main(["replay", str(bad), "--out", str(out)]) == 0
+    err = capsys.readouterr().err
+    assert "duplicate or out-of-order samples 1 IMU, 0 field" in err
+    assert "time gaps 1" in err and "replay: time gap of 0.060 s before t = " in err
+    assert len(read_pose_csv(out).t_s) == len(s.t_ns) - 5  # one pose per admitted sample
+
+
+def _status():
+    from sinsd.transport import status as st
+
+    return st.Status(
+        uptime_s=42.0,
+        state="running",
+        aligned=True,
+        flags=3,
+        prefix="sinsd/robot",
+        sensors="simulated world 'static' (seed 0)",
+        rates_hz=st.Rates(imu=200.0, mag=142.9, pose=50.0, imu_nominal=200.0, mag_nominal=146.1),
+        imu=st.ImuHealth(samples=8400, missed=2, time_gaps=1),
+        mag=st.MagHealth(mode="polled", samples=6000, t_sigma_us_mean=250.0, t_sigma_us_max=3500.0),
+        gating=st.Gating(acc_rejected=0.0125, mag_applied=0.98),
+        latency_us=st.Latency(p50=80.0, p99=200.0, max=900.0, n=200),
+        calibration=st.Calibration(source="configuration (magcal.toml)"),
+    )
+
+
+def test_status_prints_the_typed_status(monkeypatch, capsys):
+    from sinsd import client
+
+    asked = []
+
+    def query_status(prefix, connect, timeout_s):
+        asked.append((prefix, connect, timeout_s))
+        return _status()
+
+    monkeypatch.setattr(client, "query_status", query_status)
+    argv = ["status", "--prefix", "sinsd/robot", "--connect", "tcp/10.0.0.2:7447"]
+    assert main(argv) == 0
+    assert asked == [("sinsd/robot", ("tcp/10.0.0.2:7447",), 2.0)]
+    out = capsys.readouterr().out
+    assert out.startswith("sinsd/robot: running, up 42 s, simulated world 'static'")
+    assert "imu 200.0 Hz (nominal 200), mag 142.9 Hz, pose 50.0 Hz" in out
+    assert "8400 samples, 2 missed" in out and "1 time gaps" in out
+    assert "6000 samples (polled)" in out and "time ±250 µs (max 3500)" in out
+    assert "acc rejected 1.2%" in out and "mag applied 98.0%, rejected -, stale -" in out
+    assert "p50 80 µs, p99 200 µs, max 900 µs" in out
+    assert "calibration configuration (magcal.toml)" in out
+    # Without a magnetometer there is no mag line; --json is the document itself.
+    import dataclasses
+    import json
+
+    bare = dataclasses.replace(_status(), mag=None)
+    monkeypatch.setattr(client, "query_status", lambda *a: bare)
+    assert main(["status"]) == 0
+    assert "  mag  " not in capsys.readouterr().out
+    assert main(["status", "--json"]) == 0
+    doc = json.loads(capsys.readouterr().out)
+    assert doc == bare.to_dict() and doc["mag"] is None
+
+
+def test_status_says_when_no_daemon_answers(monkeypatch, capsys):
+    from sinsd import client
+
+    monkeypatch.setattr(client, "query_status", lambda *a: None)
+    assert main(["status", "--prefix", "sinsd/none", "--timeout", "0.1"]) == 1
+    err = capsys.readouterr().err
+    assert "no daemon answered on sinsd/none/status" in err and "within 0.1 s" in err
+
+
+@pytest.mark.parametrize(
+    ("argv", "needle"),
+    [
+        (["run", "--sim", "walk"], "unknown scenario 'walk'; choose one of static, chair"),
+        (["run", "--sim", "static", "--duration", "0"], "--duration must be positive"),
+        (["simulate", "static", "--duration", "-1", "--out", "x.csv"], "--duration must be"),
+    ],
+)
+def test_run_and_simulate_refuse_bad_arguments(argv, needle, capsys):
+    assert main(argv) == 2
+    assert needle in capsys.readouterr().err

@@ -3,6 +3,8 @@
 One daemon runs for the module (its own free port and state directory). The simulated
 world is the `static` scenario: level, body x east, so q_nb is the identity in ENU and
 the attitude after alignment is checked against it with the world's own calibration.
+Status comes back as the typed ``sinsd.transport.status.Status`` (``client.query_status``
+and the periodic publication on ``<prefix>/status``).
 """
 
 from __future__ import annotations
@@ -10,6 +12,7 @@ from __future__ import annotations
 import itertools
 import json
 import math
+import threading
 import time
 
 import pytest
@@ -18,6 +21,7 @@ from daemon_helpers import free_port, start_daemon, stop, write_config
 from sinsd import client
 from sinsd.samples import NavFlags
 from sinsd.transport.session import Keys, ZenohSettings, open_session
+from sinsd.transport.status import Status
 
 IMU_RATE_HZ = 100.0
 POSE_RATE_HZ = 50.0
@@ -108,21 +112,62 @@ def test_attitude_is_right_out_of_the_box(poses):
 
 def test_status_reports_no_missed_samples(daemon, poses):
     st = client.query_status(daemon["prefix"], daemon["connect"], timeout_s=3.0)
-    assert st is not None
-    assert st["version"] == 1
-    assert st["missed_samples"] == 0
-    imu = st["imu"]
-    assert imu["missed"] == imu["lost_edges"] == imu["corrupt"] == imu["bus_errors"] == 0
-    assert imu["samples"] >= IMU_RATE_HZ * 10
-    assert st["aligned"] is True and st["state"] == "running"
-    assert st["rates_hz"]["imu"] == pytest.approx(IMU_RATE_HZ, rel=0.05)
-    assert st["published"]["pose_decimation"] == round(IMU_RATE_HZ / POSE_RATE_HZ)
-    mag = st["mag"]
-    assert mag["mode"] == "polled" and mag["samples"] > 100
-    # Polled every 0.5 ms while due: the measurement time is known to within a few ms.
-    assert mag["t_sigma_us_mean"] < 2000.0
-    assert st["calibration"]["source"] == "the simulated world's ideal calibration"
-    assert st["latency_us"]["p50"] is not None
+    assert isinstance(st, Status)
+    assert st.version == 1
+    assert st.missed_samples == 0
+    imu = st.imu
+    assert imu.missed == imu.lost_edges == imu.corrupt == imu.bus_errors == 0
+    assert imu.duplicate == imu.out_of_order == 0
+    assert imu.samples >= IMU_RATE_HZ * 10
+    assert st.aligned is True and st.state == "running"
+    # A query's rates are over the time since the last periodic report, which may be short
+    # (the published status, below, is over a whole period).
+    assert st.rates_hz.imu == pytest.approx(IMU_RATE_HZ, rel=0.3)
+    assert st.rates_hz.imu_nominal == IMU_RATE_HZ
+    assert st.published.pose_decimation == round(IMU_RATE_HZ / POSE_RATE_HZ)
+    mag = st.mag
+    assert mag is not None
+    assert mag.mode == "polled" and mag.samples > 100 and mag.polls > mag.samples
+    # On its own schedule at the chip's rate (146 Hz nominal, 143 Hz on the emulated chip
+    # within its clock's ±2 %), not at the IMU's 100 Hz.
+    assert st.rates_hz.mag_nominal == pytest.approx(146.06, abs=0.01)
+    assert st.rates_hz.mag > 1.1 * IMU_RATE_HZ
+    # Polled every 0.5 ms while due (±0.25 ms when the timers run on time; asyncio's run
+    # late, by its ~1 ms poll resolution and the IMU's handlers): known to about a ms,
+    # never worse than half a period (a poll sees the newest measurement only).
+    assert mag.t_sigma_us_mean is not None and mag.t_sigma_us_mean < 1500.0
+    assert mag.t_sigma_us_max <= 0.5e6 / 140.0
+    assert mag.out_of_order == mag.duplicate == 0
+    assert st.navigator["mag_stale"] == 0 and st.gating.mag_stale in (0.0, None)
+    assert st.calibration.source == "the simulated world's ideal calibration"
+    assert st.latency_us.p50 is not None and st.latency_us.n > 0
+    assert st.threads["loop"] > 0 and st.threads["sim_world"] > 0
+
+
+def test_published_status_decodes_as_the_typed_tree(daemon, poses):
+    got: list[bytes] = []
+    arrived = threading.Event()
+
+    def on_sample(sample) -> None:
+        got.append(sample.payload.to_bytes())
+        arrived.set()
+
+    session = open_session(ZenohSettings.for_client(daemon["connect"]))
+    try:
+        sub = session.declare_subscriber(Keys(daemon["prefix"]).status, on_sample)
+        assert arrived.wait(5.0), "no status published within 5 s (status_period_s is 1 s)"
+        sub.undeclare()
+    finally:
+        session.close()
+    st = Status.from_json(got[0])
+    assert st.prefix == daemon["prefix"] and st.state == "running"
+    # Over a whole status period: the chips' rates on their own clocks (±0.5 % for the
+    # IMU, ±2 % for the magnetometer, whose TMRC 0x94 interval is 7.0 ms on the model).
+    assert st.rates_hz.imu == pytest.approx(IMU_RATE_HZ, rel=0.03)
+    assert st.rates_hz.mag == pytest.approx(1e9 / 7e6, rel=0.04)
+    assert st.rates_hz.pose == pytest.approx(POSE_RATE_HZ, rel=0.05)
+    assert st.mag is not None and st.mag.samples > 0
+    assert json.loads(got[0])["version"] == 1
 
 
 def test_queryables_validate_persist_and_reload(daemon, poses):
@@ -155,7 +200,8 @@ def test_queryables_validate_persist_and_reload(daemon, poses):
     [(ok, reply)] = client.query("reset", **kw)
     assert ok and reply == {"reset": True}
     st = client.query_status(daemon["prefix"], daemon["connect"], timeout_s=3.0)
-    assert st is not None and st["calibration"]["source"].startswith("set over zenoh")
+    assert st is not None and st.calibration.source.startswith("set over zenoh")
+    assert st.calibration.soft_iron == new["soft_iron"]
 
 
 def test_sigterm_ends_the_daemon_cleanly(daemon, poses):

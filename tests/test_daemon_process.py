@@ -7,14 +7,11 @@ test failure, never a stuck suite.
 from __future__ import annotations
 
 import itertools
-import os
 import socket
-import subprocess
-import sys
 import time
 
 import pytest
-from daemon_helpers import free_port, start_daemon, stop, write_config
+from daemon_helpers import free_port, run_daemon, start_daemon, stop, write_config
 
 WATCHDOG_USEC = 400_000  # pings every 0.2 s
 STALL_AFTER_S = 2.0
@@ -80,23 +77,14 @@ def test_ready_then_watchdog_pings_that_a_stalled_loop_stops(tmp_path):
 
 def _run_expecting_failure(tmp_path, extra: str, *, scenario: str = "static"):
     cfg = write_config(tmp_path / "sinsd.toml", free_port(), tmp_path / "state", extra)
-    cmd = [sys.executable, "-m", "sinsd", "run", "--sim", scenario, "--config", str(cfg)]
-    t0 = time.monotonic()
-    proc = subprocess.run(
-        cmd,
-        capture_output=True,
-        text=True,
-        timeout=30,
-        env={**os.environ, "PYTHONUNBUFFERED": "1"},
-    )
-    return proc.returncode, proc.stderr, time.monotonic() - t0
+    return run_daemon(cfg, scenario)
 
 
 @pytest.mark.parametrize(
     ("extra", "needle"),
     [
         ('[hardware]\nimu_rate_hz = "fast"\n', "hardware.imu_rate_hz: expected a number"),
-        ("[hardware]\nimu_rate_hz = 4000.0\n", "hardware.imu_rate_hz: must be within 1..2000"),
+        ("[hardware]\nimu_rate_hz = 4000.0\n", "hardware.imu_rate_hz: must be ≤ 2000, got 4000.0"),
         # Appended to the helper's [daemon] table:
         (
             "publish_rat_hz = 1.0\n",
@@ -138,10 +126,26 @@ def test_second_daemon_on_the_same_port_fails_at_once(tmp_path):
         time.sleep(3.0)
         assert first.poll() is None
         cfg = write_config(tmp_path / "b.toml", port, tmp_path / "sb")
-        cmd = [sys.executable, "-m", "sinsd", "run", "--sim", "static", "--config", str(cfg)]
-        second = subprocess.run(cmd, capture_output=True, text=True, timeout=30)
-        assert second.returncode == 1
-        assert "address already in use" in second.stderr
+        rc2, err2, _ = run_daemon(cfg)
+        assert rc2 == 1
+        assert "address already in use" in err2
     finally:
         rc, _, err = stop(first)
     assert rc == 0, err
+
+
+@pytest.mark.parametrize(
+    ("extra", "needle"),
+    [
+        ("", "RM3100 at 146.1 Hz (polled)"),
+        ("[sim]\nmag_drdy_line = true\n", "RM3100 at 146.1 Hz (DRDY pin)"),
+        ("[hardware]\nmag_enabled = false\n", "ADIS16470 at 200 Hz, no magnetometer"),
+    ],
+)
+def test_the_magnetometers_mode_is_logged_and_runs_to_its_duration(tmp_path, extra, needle):
+    cfg = write_config(tmp_path / "sinsd.toml", free_port(), tmp_path / "state", extra)
+    rc, err, took_s = run_daemon(cfg, "static", "--duration", "2")
+    assert rc == 0, err
+    assert needle in err
+    assert "stopped" in err and "Traceback" not in err
+    assert took_s < 20.0

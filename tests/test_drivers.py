@@ -1001,6 +1001,60 @@ def test_rm3100_wait_ready_confirms_over_spi_when_the_edge_is_missed(
     mag.drdy.close()
 
 
+def test_rm3100_poll_reads_status_once_and_the_data_only_when_ready(
+    mag_model: Rm3100Model, clock: FakeClock
+) -> None:
+    # Continuous-mode sampling: one STATUS read per poll, at the times the driver asks
+    # for; the 9 data bytes once it is set. Time-stamping itself: test_mag_timing.py.
+    bus = RecordingBus(mag_model)
+    dev = Rm3100(bus, sleep=clock.sleep, clock_ns=clock)
+    dev.probe()
+    dev.set_rate(100.0)
+    dev.start_continuous()
+    t0 = clock.t_ns
+    assert dev.next_poll_ns == t0 + 500_000  # poll_interval_s, no DRDY line
+    bus.tx.clear()
+    polls = 0
+    while True:
+        clock.t_ns = dev.next_poll_ns
+        polls += 1
+        sample = dev.poll()
+        if sample is not None:
+            break
+        assert bus.tx[-1] == b"\xb4\x00" and len(bus.tx) == polls
+    assert bus.tx[-2:] == [b"\xb4\x00", bytes((0xA4,)) + bytes(9)]
+    assert dev.timing.polls == polls and dev.stats.reads == 1
+    # Done between the last two polls: stamped half a conversion before their middle.
+    assert sample.t_sigma_ns == 250_000
+    assert sample.t_ns == clock.t_ns - 250_000 - dev.conversion_time_ns // 2
+    np.testing.assert_allclose(sample.mag_s_uT, mag_model.field_s_uT, atol=1.0 / 75.0)
+    # The next window opens shortly before the next measurement is due, not at once.
+    assert dev.next_poll_ns - clock.t_ns > dev.conversion_time_ns // 2
+
+
+def test_rm3100_on_edges_confirms_each_edge_over_spi(
+    mag_model: Rm3100Model, clock: FakeClock
+) -> None:
+    edges: list[int] = []
+    line = FakeDrdy(clock, lambda: edges[0] if edges else None, lambda t: edges.pop(0))
+    bus = RecordingBus(mag_model)
+    dev = Rm3100(bus, drdy=line, sleep=clock.sleep, clock_ns=clock)
+    dev.probe()
+    dev.set_rate(100.0)
+    dev.start_continuous()
+    period_ns = round(NS / dev.rate_hz)
+    fallback = dev.next_poll_ns
+    assert fallback == clock.t_ns + 3 * period_ns // 2  # with a line: only a fallback poll
+    edges.append(clock.t_ns + 1_000_000)  # an edge long before a measurement completes
+    assert line.wait(0.01)
+    bus.tx.clear()
+    assert dev.on_edges() is None  # STATUS clear: a spurious edge reads no data
+    assert bus.tx == [b"\xb4\x00"] and dev.stats.reads == 0
+    assert dev.next_poll_ns == fallback
+    assert dev.on_edges() is None and bus.tx == [b"\xb4\x00"]  # no edge: not even STATUS
+    line.close()
+
+
 def test_rm3100_spi_errors(mag: Rm3100, mag_model: Rm3100Model) -> None:
     mag_model.faults.spi_error = 1
     assert mag.read_measurement() is None

@@ -607,3 +607,25 @@ def test_allan_plot_tool(tmp_path, capsys):
     assert out.stat().st_size > 10_000
     printed = capsys.readouterr().out
     assert "gyro x" in printed and "accel z" in printed and "σ(1 s)" in printed
+
+
+def test_sim_factory_ideal_calibration_undoes_the_worlds_magnetometer():
+    # What `sinsd run --sim` uses when no calibration is configured.
+    from sinsd.config import SimConfig
+    from sinsd.daemon.factory import SimFactory
+
+    params = dataclasses.replace(Rm3100ErrorParams(), noise_nT=0.0)
+    factory = SimFactory(
+        SimConfig(scenario="static", duration_s=5.0), realtime=False, mag_errors=params
+    )
+    try:
+        soft, hard = factory.ideal_calibration
+        expected_soft, expected_hard = params.ideal_calibration()
+        np.testing.assert_array_equal(soft, expected_soft)
+        np.testing.assert_array_equal(hard, expected_hard)
+        true = np.random.default_rng(3).normal(0.0, 30.0, (50, 3))
+        measured = factory.world.mag_errors.apply(true)
+        recovered = (np.asarray(soft) @ (measured - np.asarray(hard)).T).T
+        np.testing.assert_allclose(recovered, true, atol=1e-9)
+    finally:
+        factory.close()

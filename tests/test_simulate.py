@@ -2,12 +2,14 @@
 
 Oracles: the trajectory and field models evaluated independently at the CSV's times, the
 chips' documented resolution (0.1 °/s and 1.25 mg per 16-bit LSB, 75 LSB/µT at cycle
-count 200), the data-sheet noise figures, and the declared chip clock offsets.
+count 200), the data-sheet noise figures, the declared chip clock offsets, and the
+world's record of when each magnetometer measurement was made. ``simulate`` brings the
+chips up and samples them as ``sinsd run --sim`` does (``open_sensors``, ``run_sync``,
+``Pipeline``): a test checks it gives exactly the samples of that path.
 """
 
 from __future__ import annotations
 
-import dataclasses
 import io
 import math
 from pathlib import Path
@@ -16,12 +18,23 @@ import numpy as np
 import pytest
 
 from sinsd import cli, config
-from sinsd.acquire import open_simulated, simulate_to_csv
 from sinsd.cli import CliError
+from sinsd.config import HardwareConfig, SimConfig
 from sinsd.conventions import DEG, G0_M_S2
-from sinsd.hw.emulated import RM3100_TMRC_INTERVAL_NS
+from sinsd.daemon import simulate as simulate_module
+from sinsd.daemon.factory import SimFactory, open_sensors, run_sync
+from sinsd.daemon.simulate import simulate_to_csv
+from sinsd.hw.emulated import RM3100_TMRC_INTERVAL_NS, rm3100_axis_time_ns
 from sinsd.nav.navigator import Navigator
-from sinsd.recording import SensorRow, read_pose_csv, read_sensor_csv
+from sinsd.pipeline import Pipeline
+from sinsd.recording import (
+    SensorCsvSink,
+    SensorRow,
+    read_pose_csv,
+    read_sensor_csv,
+    read_sensor_samples,
+)
+from sinsd.samples import ImuSample, MagSample, NavSolution
 from sinsd.sim.allan import overlapping_adev
 from sinsd.sim.sensor_errors import (
     Adis16470ErrorParams,
@@ -43,6 +56,42 @@ WHITE_ONLY = Adis16470ErrorParams(
     accel_bias_instability_ug=0.0,
 )
 """Data-sheet white noise (ARW, VRW) and no bias, so each sample is truth + noise."""
+
+
+class Collect:
+    """A pipeline sink keeping every sample it is handed, in arrival order."""
+
+    def __init__(self) -> None:
+        self.samples: list[ImuSample | MagSample] = []
+
+    def imu(self, s: ImuSample) -> None:
+        self.samples.append(s)
+
+    def mag(self, s: MagSample) -> None:
+        self.samples.append(s)
+
+    def solution(self, sol: NavSolution, s: ImuSample) -> None:
+        pass
+
+
+def _direct(
+    scenario: str,
+    duration_s: float,
+    *,
+    seed: int,
+    hw: HardwareConfig | None = None,
+    mag_drdy_line: bool = False,
+    imu_low_words: bool = False,
+    **world_kwargs,
+):
+    """The daemon's bring-up and sampling on the simulated clock: (samples, sensors, world)."""
+    sim = SimConfig(scenario=scenario, duration_s=duration_s, seed=seed)
+    factory = SimFactory(sim, realtime=False, mag_drdy_line=mag_drdy_line, **world_kwargs)
+    sink = Collect()
+    with open_sensors(factory, hw or HardwareConfig(), imu_low_words=imu_low_words) as sensors:
+        pipeline = Pipeline(None, sink, imu_period_s=1.0 / sensors.imu_rate_hz)
+        run_sync(sensors, pipeline, factory.world.end_ns)
+    return sink.samples, sensors, factory.world
 
 
 def _simulate_cli_run(argv: list[str]) -> int:
@@ -76,9 +125,12 @@ def test_simulate_static_through_the_chips(tmp_path: Path, capsys: pytest.Captur
     argv = ["simulate", "static", "--duration", "10", "--out", str(out), "--truth", str(truth)]
     assert _simulate_cli_run(argv) == 0
     summary = capsys.readouterr().err
-    assert "simulate: static" in summary and "missed 0, corrupt 0" in summary
+    assert "simulate: static" in summary and "missed 0, corrupt 0, lost edges 0" in summary
+    assert "mag samples (146 Hz)" in summary  # 100 requested: TMRC 0x94, capped by CC 200
     t_imu, gyro, acc, t_mag, mag = _split(list(read_sensor_csv(out)))
     assert 1900 <= len(t_imu) <= 2000
+    # The magnetometer on its own schedule, at the chip's rate (TMRC 0x94 on its clock).
+    assert len(t_mag) == pytest.approx(10.0 * NS / RM3100_TMRC_INTERVAL_NS[0x94], rel=0.03)
     assert np.all(np.diff(t_imu) > 0) and np.all(np.diff(t_mag) > 0)
     # The truth CSV has one row per IMU row, at exactly its time, level at the origin.
     table = read_pose_csv(truth)
@@ -146,7 +198,9 @@ def test_simulate_chair_matches_truth_at_the_chips_timing(tmp_path: Path) -> Non
             edge_latency_ns=latency_ns,
             edge_jitter_ns=0,
         )
-    assert summary.stats.imu_missed == 0 and summary.stats.imu_corrupt == 0
+    assert summary.imu_missed == 0 and summary.imu_corrupt == 0 and summary.imu_lost_edges == 0
+    assert summary.counters.imu_duplicate == summary.counters.mag_out_of_order == 0
+    assert summary.mag_rate_hz == pytest.approx(NS / 6_846_667, rel=1e-6)
     t_imu, gyro, acc, t_mag, mag = _split(list(read_sensor_csv(out)))
     traj = make_trajectory("chair", 20.0, seed)
     assert any(s.kind == "push" for s in traj.segments)
@@ -172,14 +226,31 @@ def test_simulate_chair_matches_truth_at_the_chips_timing(tmp_path: Path) -> Non
     # Magnetometer at the TMRC 0x94 rate on its own (1 % slow) clock.
     rate_hz = (len(t_mag) - 1) * NS / (t_mag[-1] - t_mag[0])
     assert rate_hz == pytest.approx(NS / RM3100_TMRC_INTERVAL_NS[0x94] * 0.99, rel=0.002)
-    # Its timestamps estimate the measurement's middle to a few ms: the field at them.
+    # Its timestamps estimate the measurement's middle to ±0.25 ms (half the poll interval)
+    # plus the chip's conversion time against the data sheet's: the field at them.
     mag_truth = traj.truth(_scenario_s(t_mag))
     field = MagneticEnvironment().field_b_uT(mag_truth.t_s, mag_truth.q_nb, mag_truth.p_n_m)
     err = np.abs(mag - field)
     rest = mag_truth.t_s < traj.segments[0].t_end_s
     assert np.all(err[rest] <= MAG_LSB_UT / 2 + 1e-9)
     rate = np.linalg.norm(mag_truth.omega_b_rad_s, axis=1)[:, None]
-    assert np.all(err <= MAG_LSB_UT / 2 + rate * np.linalg.norm(field, axis=1)[:, None] * 6e-3)
+    assert np.all(err <= MAG_LSB_UT / 2 + rate * np.linalg.norm(field, axis=1)[:, None] * 3e-4)
+
+
+def test_field_samples_come_at_the_chips_rate_not_the_imus(tmp_path: Path) -> None:
+    # The magnetometer is polled on its own schedule: at a 50 Hz IMU it still gives all of
+    # its ~143 Hz (TMRC 0x94 on the model's clock), several between two IMU samples.
+    out = tmp_path / "s.csv"
+    with out.open("w") as fh:
+        summary = simulate_to_csv("static", 5.0, fh, seed=4, imu_rate_hz=50.0, mag_clock_offset=0)
+    t_imu, _, _, t_mag, _ = _split(list(read_sensor_csv(out)))
+    assert summary.imu_rows == len(t_imu) and summary.mag_rows == len(t_mag)
+    assert summary.rows == len(t_imu) + len(t_mag)  # no two samples share a time here
+    chip_hz = NS / RM3100_TMRC_INTERVAL_NS[0x94]
+    assert (len(t_mag) - 1) * NS / (t_mag[-1] - t_mag[0]) == pytest.approx(chip_hz, rel=1e-4)
+    per_imu_interval = np.bincount(np.searchsorted(t_imu, t_mag))
+    assert set(per_imu_interval[1:-1].tolist()) == {2, 3}
+    assert summary.counters.mag_sigma_max_ns <= 250_000  # ± half the 0.5 ms poll interval
 
 
 def test_same_seed_same_recording() -> None:
@@ -198,19 +269,27 @@ def test_simulated_chair_replay_attitude_error(tmp_path: Path) -> None:
     assert _simulate_cli_run([*argv, "--truth", str(truth)]) == 0
     # The world's installation calibration (what `sinsd calibrate` finds on a tumble run).
     soft, hard = Rm3100ErrorParams().ideal_calibration()
-    params = dataclasses.replace(
-        config.navigator_params(config.load(None)), mag_hard_iron_uT=hard, mag_soft_iron=soft
-    )
-    nav = Navigator(params)
+    cfg = config.with_calibration(config.load(None), hard, soft)
+    nav = Navigator(cfg.navigation)
     q_est, t_est = [], []
-    for row in read_sensor_csv(out):
-        if row.mag_s_uT is not None:
-            nav.push_mag(row.t_ns, row.mag_s_uT)
-        if row.omega_s_rad_s is not None:
-            sol = nav.step_imu(row.t_ns, row.omega_s_rad_s, row.f_s_m_s2)
-            if sol is not None and nav.aligned:
+
+    class Poses:
+        def imu(self, s: ImuSample) -> None:
+            pass
+
+        def mag(self, s: MagSample) -> None:
+            pass
+
+        def solution(self, sol: NavSolution, s: ImuSample) -> None:
+            if nav.aligned:
                 q_est.append(sol.q_nb.copy())
-                t_est.append(row.t_ns)
+                t_est.append(s.t_ns)
+
+    pipeline = Pipeline(nav, Poses())
+    pipeline.feed(read_sensor_samples(out))
+    c = pipeline.counters
+    assert c.imu_duplicate == c.imu_out_of_order == c.mag_out_of_order == c.time_gaps == 0
+    assert nav.counters.mag_stale == 0  # every field sample within the age limit
     table = read_pose_csv(truth)
     t_truth = np.round(table.t_s * 1e9).astype(np.int64)
     idx = np.searchsorted(t_truth, t_est)
@@ -230,12 +309,11 @@ def test_static_allan_deviation_through_the_chips() -> None:
     are read with their *_LOW words and the 16-bit values are derived from the same data.
     """
     rate_hz = 100.0
-    acq = open_simulated(
-        "static", 400.0, seed=1, imu_rate_hz=rate_hz, mag_rate_hz=None, imu_low_words=True
-    )
-    with acq:
-        samples = list(acq.samples(until_ns=acq.world.end_ns))
-    assert acq.stats.imu_missed == 0
+    hw = HardwareConfig(imu_rate_hz=rate_hz, mag_enabled=False)
+    samples, sensors, _ = _direct("static", 400.0, seed=1, hw=hw, imu_low_words=True)
+    assert sensors.imu.stats.missed_samples == 0 and sensors.mag is None
+    assert all(isinstance(s, ImuSample) for s in samples)
+    assert len(samples) == pytest.approx(400.0 * rate_hz, rel=0.01)
     gyro = np.array([s.omega_s_rad_s for s in samples])
     acc = np.array([s.f_s_m_s2 for s in samples])
     params = Adis16470ErrorParams()
@@ -256,7 +334,7 @@ def test_cli_refuses_bad_input(tmp_path: Path) -> None:
     out = str(tmp_path / "x.csv")
     with pytest.raises(CliError, match="unknown scenario 'walk'; choose one of static"):
         _simulate_cli_run(["simulate", "walk", "--duration", "10", "--out", out])
-    with pytest.raises(CliError, match=r"1\.\.2000 Hz"):
+    with pytest.raises(CliError, match="imu_rate_hz: must be ≤ 2000, got 5000"):
         _simulate_cli_run(
             ["simulate", "static", "--duration", "2", "--out", out, "--imu-rate", "5000"]
         )
@@ -268,3 +346,83 @@ def test_cli_refuses_bad_input(tmp_path: Path) -> None:
         _simulate_cli_run(
             ["simulate", "static", "--duration", "2", "--out", str(tmp_path / "no" / "x")]
         )
+
+
+@pytest.mark.parametrize("mag_drdy_line", [False, True])
+def test_simulate_gives_the_samples_of_the_daemons_path(
+    monkeypatch: pytest.MonkeyPatch, tmp_path: Path, mag_drdy_line: bool
+) -> None:
+    """One pipeline: simulate_to_csv and open_sensors + run_sync + Pipeline, same scenario
+    and seed, give the same IMU and field samples, values and times exactly."""
+    kept: list[ImuSample | MagSample] = []
+
+    class Tee(SensorCsvSink):
+        """simulate's CSV sink, keeping the samples it is handed as well."""
+
+        def imu(self, s: ImuSample) -> None:
+            kept.append(s)
+            super().imu(s)
+
+        def mag(self, s: MagSample) -> None:
+            kept.append(s)
+            super().mag(s)
+
+    monkeypatch.setattr(simulate_module, "SensorCsvSink", Tee)
+    out = tmp_path / "s.csv"
+    with out.open("w") as fh:
+        summary = simulate_to_csv("chair", 20.0, fh, seed=21, mag_drdy_line=mag_drdy_line)
+    direct, sensors, _ = _direct("chair", 20.0, seed=21, mag_drdy_line=mag_drdy_line)
+    assert len(direct) > 6000
+    assert kept == direct  # dataclass equality: every field, t_ns and t_sigma_ns included
+    n_mag = sum(isinstance(s, MagSample) for s in direct)
+    assert (summary.imu_rows, summary.mag_rows) == (len(direct) - n_mag, n_mag)
+    assert sensors.mag is not None and (sensors.mag.drdy is not None) == mag_drdy_line
+    # The CSV carries them in time order: times exactly, values to ten significant digits.
+    from_csv = list(read_sensor_samples(out))
+    ordered = sorted(direct, key=lambda s: (s.t_ns, isinstance(s, ImuSample)))
+    assert [(type(s), s.t_ns) for s in from_csv] == [(type(s), s.t_ns) for s in ordered]
+    for a, b in zip(from_csv, ordered, strict=True):
+        if isinstance(a, ImuSample):
+            assert isinstance(b, ImuSample)
+            np.testing.assert_allclose(a.omega_s_rad_s, b.omega_s_rad_s, rtol=1e-9, atol=1e-12)
+            np.testing.assert_allclose(a.f_s_m_s2, b.f_s_m_s2, rtol=1e-9)
+        else:
+            assert isinstance(b, MagSample)
+            np.testing.assert_allclose(a.mag_s_uT, b.mag_s_uT, rtol=1e-9)
+
+
+@pytest.mark.parametrize("mag_drdy_line", [False, True])
+def test_field_timestamps_are_within_their_reported_sigma(mag_drdy_line: bool) -> None:
+    """Each field sample's t_ns is the middle of the measurement the world made, to within
+    its t_sigma_ns (polled: ± half the poll interval; DRDY: 0, plus the edge latency),
+    once the data sheet's conversion time is told apart from the chip's own."""
+    latency_ns = 15_000
+    samples, sensors, world = _direct(
+        "chair",
+        20.0,
+        seed=22,
+        mag_drdy_line=mag_drdy_line,
+        edge_latency_ns=latency_ns,
+        edge_jitter_ns=0,
+    )
+    mags = [s for s in samples if isinstance(s, MagSample)]
+    assert len(mags) == pytest.approx(world.mag_output_rate_hz * 19.0, rel=0.05)
+    t = np.array([s.t_ns for s in mags])
+    sigma = np.array([s.t_sigma_ns for s in mags])
+    true_mid = np.array(world.mag_measurement_ns)
+    diff = t[:, None] - true_mid[None, :]
+    k = np.argmin(np.abs(diff), axis=1)
+    assert np.all(np.diff(k) == 1)  # each measurement once
+    assert sensors.mag is not None
+    chip_conv_ns = 3 * rm3100_axis_time_ns(200) / (1.0 + world.mag_clock_offset)
+    bias_ns = (chip_conv_ns - sensors.mag.conversion_time_ns) / 2
+    assert abs(bias_ns) < 100_000
+    err = diff[np.arange(len(t)), k] - bias_ns
+    if mag_drdy_line:
+        assert np.all(sigma == 0)
+        assert np.all(np.abs(err - latency_ns) <= 2)
+    else:
+        assert np.all(np.abs(err) <= sigma + 2)
+        assert sigma.max() <= 250_000
+        # Far better than the old ±half an IMU period (2.5 ms at 200 Hz).
+        assert np.abs(err).max() < 260_000

@@ -107,3 +107,18 @@ def test_status_json_round_trip_and_refusals():
         wire.decode_status(b"{")
     with pytest.raises(wire.WireError, match="integer 'version'"):
         wire.decode_status(b"[1, 2]")
+
+
+def test_the_typed_status_is_this_status_json():
+    from sinsd.transport.status import STATUS_VERSION, ImuHealth, Status
+
+    assert STATUS_VERSION == wire.STATUS_VERSION
+    # What the daemon publishes (Status.to_json) is a status document to wire's decoder…
+    payload = Status(uptime_s=2.5, imu=ImuHealth(samples=500, missed=1)).to_json()
+    doc = wire.decode_status(payload)
+    assert next(iter(doc)) == "version" and doc["version"] == wire.STATUS_VERSION
+    assert doc["uptime_s"] == 2.5 and doc["imu"]["missed"] == 1 and doc["mag"] is None
+    # …and a document encoded from a plain dict reads as the typed tree, defaults filled in.
+    st = Status.from_json(wire.encode_status({"uptime_s": 1.5, "imu": {"missed": 2}}))
+    assert st.uptime_s == 1.5 and st.imu.missed == 2 and st.imu.samples == 0
+    assert st.mag is None and st.rates_hz.imu == 0.0

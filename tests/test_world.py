@@ -2,6 +2,8 @@
 
 Oracles are the world's own declared parameters (clock offsets, TMRC table), the chips'
 DATA_CNTR as the drivers read it, and the operating system (select, asyncio) for the fds.
+The later tests bring the world up as the daemon does (``SimFactory``, ``open_sensors``)
+and sample it with ``run_sync`` into a ``Pipeline``.
 """
 
 from __future__ import annotations
@@ -14,12 +16,14 @@ import time
 import numpy as np
 import pytest
 
-from sinsd.acquire import open_simulated
+from sinsd.config import HardwareConfig, SimConfig
+from sinsd.daemon.factory import Sensors, SimFactory, open_sensors, run_sync
 from sinsd.hw.adis16470 import Adis16470
-from sinsd.hw.bus import DataReady
+from sinsd.hw.bus import DataReady, DataReadyTimeoutError
 from sinsd.hw.emulated import ADIS_BUSY_NS, RM3100_TMRC_INTERVAL_NS
 from sinsd.hw.rm3100 import Rm3100
-from sinsd.samples import ImuSample, MagSample
+from sinsd.pipeline import Pipeline
+from sinsd.samples import ImuSample, MagSample, NavSolution
 from sinsd.sim.world import SimClock, SimDataReady, World
 
 NS = 1_000_000_000
@@ -32,6 +36,53 @@ def _imu_driver(world: World) -> Adis16470:
 
 def _readable(fd: int) -> bool:
     return bool(select.select([fd], [], [], 0)[0])
+
+
+class _Collect:
+    """A pipeline sink keeping the samples and when they were handed over (real time)."""
+
+    def __init__(self) -> None:
+        self.samples: list[ImuSample | MagSample] = []
+        self.arrived_ns: list[int] = []
+
+    def imu(self, s: ImuSample) -> None:
+        self.samples.append(s)
+        self.arrived_ns.append(time.monotonic_ns())
+
+    def mag(self, s: MagSample) -> None:
+        self.samples.append(s)
+        self.arrived_ns.append(time.monotonic_ns())
+
+    def solution(self, sol: NavSolution, s: ImuSample) -> None:
+        pass
+
+    @property
+    def imus(self) -> list[ImuSample]:
+        return [s for s in self.samples if isinstance(s, ImuSample)]
+
+    @property
+    def mags(self) -> list[MagSample]:
+        return [s for s in self.samples if isinstance(s, MagSample)]
+
+
+def _sensors(
+    seed: int,
+    duration_s: float = 20.0,
+    *,
+    realtime: bool = False,
+    mag_drdy_line: bool = False,
+    mag: bool = True,
+) -> tuple[SimFactory, Sensors]:
+    """The static scenario brought up as the daemon does; IMU 200 Hz, field 146 Hz."""
+    sim = SimConfig(scenario="static", duration_s=duration_s, seed=seed)
+    factory = SimFactory(sim, realtime=realtime, mag_drdy_line=mag_drdy_line)
+    return factory, open_sensors(factory, HardwareConfig(mag_enabled=mag))
+
+
+def _run(factory: SimFactory, sensors: Sensors, seconds: float, sink: _Collect) -> Pipeline:
+    pipeline = Pipeline(None, sink, imu_period_s=1.0 / sensors.imu_rate_hz)
+    run_sync(sensors, pipeline, factory.clock_ns() + round(seconds * NS))
+    return pipeline
 
 
 # --- clock and lines ----------------------------------------------------------------------------
@@ -252,90 +303,173 @@ def test_magnetometer_runs_at_its_tmrc_rate_on_its_own_clock() -> None:
 
 @pytest.mark.parametrize("mag_drdy_line", [False, True])
 def test_magnetometer_timestamps_estimate_the_measurement_middle(mag_drdy_line: bool) -> None:
-    acq = open_simulated("static", 20.0, seed=12, imu_rate_hz=200.0, mag_drdy_line=mag_drdy_line)
-    with acq:
-        got = list(acq.samples(until_ns=acq.world.clock.now_ns() + 5 * NS))
-    t = np.array([s.t_ns for s in got])
-    assert np.all(np.diff(t) >= 0)  # one stream, in time order
-    t_mag = np.array([s.t_ns for s in got if isinstance(s, MagSample)])
-    true_mid = np.array(acq.world.mag_measurement_ns)
+    factory, sensors = _sensors(12, mag_drdy_line=mag_drdy_line)
+    sink = _Collect()
+    with sensors:
+        pipeline = _run(factory, sensors, 5.0, sink)
+    world = factory.world
+    # Each stream in time order; none dropped.
+    c = pipeline.counters
+    assert c.imu_duplicate == c.imu_out_of_order == c.mag_duplicate == c.mag_out_of_order == 0
+    t_mag = np.array([s.t_ns for s in sink.mags])
+    sigma = np.array([s.t_sigma_ns for s in sink.mags])
+    true_mid = np.array(world.mag_measurement_ns)
     diff = t_mag[:, None] - true_mid[None, :]
     err_ns = diff[np.arange(len(t_mag)), np.argmin(np.abs(diff), axis=1)]
-    assert len(t_mag) > 600
-    assert acq.stats.mag_samples - len(t_mag) in (0, 1)  # one may be past until_ns
+    # On its own schedule: at the chip's rate (TMRC 0x94 on its clock), not the IMU's.
+    assert len(t_mag) == pytest.approx(5.0 * world.mag_output_rate_hz, abs=2)
+    # Within the data sheet's conversion time against the chip's: < 0.1 ms either way.
+    slack_ns = 100_000
     if mag_drdy_line:
         # Edge minus half the conversion: good to the interrupt latency.
-        assert np.max(np.abs(err_ns)) < 60_000
+        assert np.all(sigma == 0)
+        assert np.max(np.abs(err_ns)) < 60_000 + slack_ns
     else:
-        # Polled after each IMU sample: within half an IMU period, unbiased, rms period/√12.
-        assert np.max(np.abs(err_ns)) < 2_600_000
-        assert abs(np.mean(err_ns)) < 300_000
-        assert 1_000_000 < np.std(err_ns) < 1_800_000
+        # Polled every 0.5 ms while due: within ± half of that, as t_sigma_ns says.
+        assert 0 < sigma.max() <= 250_000
+        assert np.all(np.abs(err_ns) <= sigma + slack_ns)
+        assert sensors.mag is not None and sensors.mag.timing.polls < 4 * len(t_mag)
 
 
-def test_world_faults_reach_the_acquisition_counters() -> None:
-    acq = open_simulated("static", 20.0, seed=13, imu_rate_hz=200.0)
-    with acq:
-        for _ in range(50):
-            acq.read()
-        assert acq.stats.imu_missed == acq.stats.imu_corrupt == acq.stats.mag_bus_errors == 0
-        faults = acq.world.faults
+def test_world_faults_reach_the_driver_and_pipeline_counters() -> None:
+    factory, sensors = _sensors(13)
+    sink = _Collect()
+    with sensors:
+        _run(factory, sensors, 0.25, sink)
+        imu, mag = sensors.imu, sensors.mag
+        assert mag is not None
+        assert imu.stats.missed_samples == imu.stats.corrupt_bursts == mag.stats.bus_errors == 0
+        faults = factory.world.faults
         faults.adis.corrupt_checksum = 2
         faults.imu_drdy.missing = 1
         faults.rm3100.spi_error = 1
-        for _ in range(50):
-            acq.read()
-        stats = acq.stats
-    assert stats.imu_corrupt == 2
-    assert stats.imu_missed == 3  # the missing edge's sample and the two dropped ones
-    assert stats.mag_bus_errors == 1
-    assert "2 corrupt" in stats.summary()
+        pipeline = _run(factory, sensors, 0.25, sink)
+    assert imu.stats.corrupt_bursts == 2
+    assert imu.stats.missed_samples == 3  # the missing edge's sample and the two dropped ones
+    assert mag.stats.bus_errors == 1
+    # The next sample after the missed ones says so; the pipeline saw no time gap (3
+    # periods is its threshold; one sample was lost at a time).
+    assert sum(s.missed for s in sink.imus) == 3
+    assert pipeline.counters.time_gaps == 0
+
+
+@pytest.mark.parametrize(
+    "mag",
+    [
+        True,
+        pytest.param(
+            False,
+            marks=pytest.mark.xfail(
+                strict=True,
+                reason="sinsd bug: without a magnetometer run_sync waits for the IMU until "
+                "until_ns, not imu_timeout_s, and raises only then",
+            ),
+        ),
+    ],
+)
+def test_a_silent_imu_ends_run_sync_with_a_timeout(mag: bool) -> None:
+    factory, sensors = _sensors(16, mag=mag)
+    with sensors:
+        _run(factory, sensors, 0.1, _Collect())
+        factory.world.faults.imu_drdy.missing = 10**9  # the line goes quiet
+        t0 = factory.clock_ns()
+        with pytest.raises(DataReadyTimeoutError, match=r"no IMU sample for 0\.0[5-9]"):
+            _run(factory, sensors, 5.0, _Collect())
+    assert factory.clock_ns() - t0 < 100_000_000  # ten periods (50 ms at 200 Hz), not 5 s
 
 
 # --- real time --------------------------------------------------------------------------------
 
 
 def test_realtime_world_delivers_at_about_wall_rate() -> None:
-    acq = open_simulated("static", 60.0, seed=10, realtime=True, imu_rate_hz=200.0)
-    got: list[tuple[ImuSample | MagSample, int]] = []
-    with acq:
-        t_start = time.monotonic_ns()
-        while time.monotonic_ns() - t_start < 300_000_000:
-            got.extend((s, time.monotonic_ns()) for s in acq.read())
-    imu = [s for s, _ in got if isinstance(s, ImuSample)]
-    mag = [s for s, _ in got if isinstance(s, MagSample)]
-    assert 30 <= len(imu) <= 90  # 60 expected in 0.3 s at 200 Hz
-    assert 20 <= len(mag) <= 70  # 44 at 146 Hz
-    t = [s.t_ns for s, _ in got]
-    assert all(a <= b for a, b in itertools.pairwise(t))
+    factory, sensors = _sensors(10, 60.0, realtime=True)
+    sink = _Collect()
+    with sensors:
+        _run(factory, sensors, 0.3, sink)
+    assert 30 <= len(sink.imus) <= 90  # 60 expected in 0.3 s at 200 Hz
+    assert 20 <= len(sink.mags) <= 70  # 43 at the chip's 143 Hz
+    for stream in (sink.imus, sink.mags):
+        t = [s.t_ns for s in stream]
+        assert all(a < b for a, b in itertools.pairwise(t))
     # Stamped on CLOCK_MONOTONIC, in the past, and not long ago.
-    assert all(0 <= now - s.t_ns < 100_000_000 for s, now in got)
-    assert acq.stats.imu_missed == 0
+    assert all(
+        0 <= now - s.t_ns < 100_000_000
+        for s, now in zip(sink.samples, sink.arrived_ns, strict=True)
+    )
+    assert sensors.imu.stats.missed_samples == 0
     with pytest.raises(RuntimeError, match="real time"):
-        acq.world.advance_to(time.monotonic_ns())
+        factory.world.advance_to(time.monotonic_ns())
 
 
 @pytest.mark.parametrize("fault", ["spi_error", "missing_edge"])
 def test_magnetometer_on_its_drdy_line_survives_a_failed_read_or_a_missed_edge(fault) -> None:
     # DRDY is a level: after a failed read or a missed edge it stays high and never rises
-    # again, so the acquisition must look at STATUS without an edge too.
-    acq = open_simulated("static", 12.0, seed=14, imu_rate_hz=200.0, mag_drdy_line=True)
-    with acq:
-        before = sum(isinstance(s, MagSample) for _ in range(200) for s in acq.read())
+    # again, so the driver looks at STATUS when no edge came for 1.5 periods.
+    factory, sensors = _sensors(14, 12.0, mag_drdy_line=True)
+    before, after = _Collect(), _Collect()
+    with sensors:
+        _run(factory, sensors, 1.0, before)
         if fault == "spi_error":
-            acq.world.faults.rm3100.spi_error = 1
+            factory.world.faults.rm3100.spi_error = 1
         else:
-            acq.world.faults.mag_drdy.missing = 1
-        after = sum(isinstance(s, MagSample) for _ in range(400) for s in acq.read())
-    assert before > 100
-    assert after > 250  # 2 s at ~146 Hz: the stream came back
+            faults = factory.world.faults.mag_drdy
+            assert faults is not None
+            faults.missing = 1
+        _run(factory, sensors, 2.0, after)
+        assert sensors.mag is not None
+        polls = sensors.mag.timing.polls
+    assert len(before.mags) > 130
+    assert len(after.mags) > 2.0 * factory.world.mag_output_rate_hz - 3  # it came back
+    assert polls <= 2  # and went back to its edges
 
 
-def test_samples_stop_at_the_deadline_when_the_imu_falls_silent() -> None:
-    acq = open_simulated("static", 6.0, seed=15, imu_rate_hz=200.0, mag_rate_hz=None)
-    with acq:
-        acq.world.faults.adis.stuck_counter = True
-        end_ns = acq.world.clock.now_ns() + 1_000_000_000
-        got = list(acq.samples(until_ns=end_ns))
-    assert acq.world.clock.now_ns() >= end_ns
-    assert all(s.t_ns <= end_ns for s in got)
+def test_run_sync_stops_at_the_deadline_when_the_imu_gives_only_stale_samples() -> None:
+    factory, sensors = _sensors(15, 6.0, mag=False)
+    sink = _Collect()
+    with sensors:
+        factory.world.faults.adis.stuck_counter = True  # edges, but DATA_CNTR never moves
+        end_ns = factory.clock_ns() + 1_000_000_000
+        pipeline = Pipeline(None, sink, imu_period_s=1.0 / sensors.imu_rate_hz)
+        run_sync(sensors, pipeline, end_ns)
+    assert factory.clock_ns() >= end_ns
+    assert all(s.t_ns <= end_ns for s in sink.samples)
+    assert sensors.imu.stats.stale_samples > 100
+
+
+def test_realtime_world_thread_id_is_known_while_it_runs() -> None:
+    factory, sensors = _sensors(17, 10.0, realtime=True)
+    with sensors:
+        tid = factory.world_thread_id
+        assert isinstance(tid, int) and tid > 0  # open_sensors started it
+    assert factory.world_thread_id is None  # closed with the sensors
+    sim_factory = SimFactory(SimConfig(scenario="static", duration_s=5.0), realtime=False)
+    assert sim_factory.world_thread_id is None  # a simulated world has no thread
+    sim_factory.close()
+
+
+@pytest.mark.parametrize(
+    ("faults", "error"),
+    [
+        ({"imu_dead": "zeros"}, "ADIS16470: PROD_ID read 0x0000"),
+        ({"imu_prod_id": 0x405B}, "PROD_ID read 0x405B, expected 0x4056"),
+        ({"mag_dead": "ones"}, "RM3100: REVID read 0xFF"),
+        ({"mag_revid": 0x21}, "RM3100: REVID read 0x21, expected 0x22"),
+    ],
+)
+def test_sim_config_faults_reach_the_chips_and_a_failed_bring_up_closes_all(
+    faults: dict, error: str
+) -> None:
+    from sinsd.hw.bus import HardwareError
+
+    factory = SimFactory(SimConfig(scenario="static", duration_s=5.0, **faults), realtime=False)
+    f = factory.world.faults
+    assert (f.adis.dead, f.adis.prod_id, f.rm3100.dead, f.rm3100.prod_id) == (
+        faults.get("imu_dead"),
+        faults.get("imu_prod_id"),
+        faults.get("mag_dead"),
+        faults.get("mag_revid"),
+    )
+    with pytest.raises(HardwareError, match=error):
+        open_sensors(factory, HardwareConfig())
+    with pytest.raises(ValueError, match="closed"):  # the world's lines were released
+        factory.world.imu_drdy.fileno()
