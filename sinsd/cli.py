@@ -349,8 +349,16 @@ def cmd_status(args: argparse.Namespace) -> int:
         f"{r.mag:.1f} Hz, pose {r.pose:.1f} Hz",
         f"  imu        {imu.samples} samples, {imu.missed} missed, {imu.corrupt} "
         f"corrupt, {imu.lost_edges} lost edges, {imu.bus_errors} bus errors, "
-        f"{imu.duplicate + imu.out_of_order} out of order, {imu.time_gaps} time gaps",
+        f"{imu.duplicate + imu.out_of_order} out of order, {imu.time_gaps} time gaps, "
+        f"{imu.loop_stalls} loop stalls",
     ]
+    w = st.window_10s
+    lines.append(
+        f"  last {w.span_s:.0f} s  imu {w.imu_hz:.1f} Hz, mag {w.mag_hz:.1f} Hz, missed "
+        f"{w.imu_missed}, corrupt {w.imu_corrupt}, bus errors {w.imu_bus_errors + w.mag_bus_errors}"
+        f", gaps {w.time_gaps}, stalls {w.loop_stalls}"
+    )
+    lines += [f"  problem    {r}" for r in st.reasons]
     if mag is not None:
         lines.append(
             f"  mag        {mag.samples} samples ({mag.mode}), "
