@@ -362,7 +362,7 @@ def test_world_faults_reach_the_driver_and_pipeline_counters() -> None:
             marks=pytest.mark.xfail(
                 strict=True,
                 reason="sinsd bug: without a magnetometer run_sync waits for the IMU until "
-                "until_ns, not imu_timeout_s, and raises only then",
+                "until_ns, not imu_timeout_s, so a silent IMU is never reported",
             ),
         ),
     ],
