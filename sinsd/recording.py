@@ -9,6 +9,7 @@ skipped silently.
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import heapq
 import math
@@ -77,6 +78,30 @@ def _seconds_to_ns(text: str, t_s: float) -> int:
     return -ns if m.group(1) else ns
 
 
+MAX_T_NS = 2**63 - 1
+"""The latest time a recording may hold: int64 nanoseconds, about 292 years."""
+
+
+def _time_ns(where: str, text: str, t_s: float) -> int:
+    """``t_s`` (finite, already parsed from ``text``) as ns, or a RecordingError.
+
+    Times are CLOCK_MONOTONIC seconds, so never negative, and must fit int64 ns
+    (what the navigator and the wire formats carry).
+    """
+    shown = text.strip()
+    if t_s < 0.0:
+        raise RecordingError(
+            f"{where}: t_s = {shown} is negative; times are CLOCK_MONOTONIC seconds (>= 0)"
+        )
+    ns = _seconds_to_ns(text, t_s) if t_s < 1e10 else MAX_T_NS + 1  # round() of 1e308 overflows
+    if ns > MAX_T_NS:
+        raise RecordingError(
+            f"{where}: t_s = {shown} is out of range; times must be at most "
+            f"{format_t_s(MAX_T_NS)} s (int64 nanoseconds, 292 years)"
+        )
+    return ns
+
+
 def format_t_s(t_ns: int) -> str:
     """Seconds with nine decimals, exact for any CLOCK_MONOTONIC value."""
     sign = "-" if t_ns < 0 else ""
@@ -109,35 +134,82 @@ def _number(where: str, name: str, text: str) -> float:
 
 
 def _open(path: Path) -> TextIO:
+    # Undecodable bytes become lone surrogates, so that _text_lines can name their line
+    # (a strict decoder fails a whole buffer ahead of the line csv is at).
     try:
-        return path.open(newline="")
+        return path.open(newline="", encoding="utf-8-sig", errors="surrogateescape")
     except OSError as exc:
         raise RecordingError(f"{path}: cannot open: {exc.strerror}") from None
 
 
-def read_sensor_csv(path: str | Path) -> Iterator[SensorRow]:
-    """Rows of a sensor CSV, validated, in file order (time must not decrease)."""
-    path = Path(path)
+_UNDECODED = re.compile("[\udc80-\udcff]")
+_BINARY_KINDS = (
+    (b"\x1f\x8b", "it is gzip-compressed (gunzip it first)"),
+    (b"PK\x03\x04", "it is a zip archive (extract the CSV first)"),
+    (b"\xfd7zXZ", "it is xz-compressed (unxz it first)"),
+    (b"BZh", "it is bzip2-compressed (bunzip2 it first)"),
+    (b"\x89PNG", "it is a PNG image"),
+)
+
+
+def _text_lines(fh: TextIO, path: Path, what: str) -> Iterator[str]:
+    """The lines of ``fh``; a NUL or a byte that is not UTF-8 is a RecordingError naming
+    its line (a binary file, a compressed recording, an image)."""
+    for n, line in enumerate(fh, 1):
+        if "\0" not in line and (line.isascii() or not _UNDECODED.search(line)):
+            yield line
+            continue
+        raw = line.encode("utf-8", "surrogateescape")
+        kind = next((k for magic, k in _BINARY_KINDS if n == 1 and raw.startswith(magic)), None)
+        if kind is None:
+            bad = next(i for i, c in enumerate(line) if c == "\0" or _UNDECODED.match(c))
+            kind = (
+                f"NUL byte in column {bad + 1}"
+                if line[bad] == "\0"
+                else f"byte 0x{ord(line[bad]) - 0xDC00:02x} in column {bad + 1} is not UTF-8"
+            )
+        raise RecordingError(f"{path}:{n}: not a text file, expected a {what}: {kind}")
+
+
+def _csv_rows(path: Path, what: str) -> Iterator[tuple[int, list[str]]]:
+    """(line number, fields) of each CSV record, header included."""
     with _open(path) as fh:
-        reader = csv.reader(fh)
-        header = next(reader, None)
+        reader = csv.reader(_text_lines(fh, path, what))
+        while True:
+            try:
+                row = next(reader)
+            except StopIteration:
+                return
+            except csv.Error as exc:  # e.g. a field beyond csv's size limit
+                raise RecordingError(f"{path}:{reader.line_num}: {exc}") from None
+            yield reader.line_num, row
+
+
+def read_sensor_csv(path: str | Path) -> Iterator[SensorRow]:
+    """Rows of a sensor CSV, validated, in file order (time must not decrease).
+
+    A file without a sample row is an error, raised after the header was read."""
+    path = Path(path)
+    with contextlib.closing(_csv_rows(path, "sensor CSV")) as rows:
+        _, header = next(rows, (1, None))
         if header is None:
             raise RecordingError(f"{path}:1: empty file, expected the sensor CSV header")
         if tuple(h.strip() for h in header) != SENSOR_HEADER:
             raise RecordingError(
                 f"{path}:1: not a sensor CSV header; expected exactly {','.join(SENSOR_HEADER)}"
             )
-        t_prev = -math.inf
-        for row in reader:
-            where = f"{path}:{reader.line_num}"
+        t_prev, t_prev_ns = -math.inf, -1
+        for line, row in rows:
+            where = f"{path}:{line}"
             if not row:
                 raise RecordingError(f"{where}: empty line")
             if len(row) != len(SENSOR_HEADER):
                 raise RecordingError(f"{where}: {len(row)} fields, expected {len(SENSOR_HEADER)}")
             t_s = _number(where, "t_s", row[0])
-            if t_s < t_prev:
+            t_ns = _time_ns(where, row[0], t_s)
+            if t_ns < t_prev_ns:
                 raise RecordingError(f"{where}: t_s = {t_s} goes back in time (previous {t_prev})")
-            t_prev = t_s
+            t_prev, t_prev_ns = t_s, t_ns
             gyr = _parse_group(row[1:4], where, SENSOR_HEADER[1:4])
             acc = _parse_group(row[4:7], where, SENSOR_HEADER[4:7])
             mag = _parse_group(row[7:10], where, SENSOR_HEADER[7:10])
@@ -145,7 +217,9 @@ def read_sensor_csv(path: str | Path) -> Iterator[SensorRow]:
                 raise RecordingError(f"{where}: gyro and accelerometer fields must come together")
             if gyr is None and mag is None:
                 raise RecordingError(f"{where}: row has neither IMU nor magnetometer values")
-            yield SensorRow(_seconds_to_ns(row[0], t_s), gyr, acc, mag)
+            yield SensorRow(t_ns, gyr, acc, mag)
+        if t_prev_ns < 0:
+            raise RecordingError(f"{path}: no samples: the file has the sensor CSV header only")
 
 
 def read_sensor_samples(path: str | Path) -> Iterator[ImuSample | MagSample]:
@@ -305,20 +379,20 @@ class PoseTable:
 def read_pose_csv(path: str | Path) -> PoseTable:
     """A pose or truth CSV (both share the leading columns)."""
     path = Path(path)
-    with _open(path) as fh:
-        reader = csv.reader(fh)
-        header = next(reader, None)
+    with contextlib.closing(_csv_rows(path, "pose CSV")) as records:
+        _, header = next(records, (1, None))
         if header is None or tuple(h.strip() for h in header[: len(POSE_HEADER)]) != POSE_HEADER:
             raise RecordingError(
                 f"{path}:1: not a pose CSV header; expected it to start with "
                 f"{','.join(POSE_HEADER)}"
             )
         rows = []
-        for row in reader:
-            where = f"{path}:{reader.line_num}"
+        for line, row in records:
+            where = f"{path}:{line}"
             if len(row) != len(header):
                 raise RecordingError(f"{where}: {len(row)} fields, expected {len(header)}")
             values = [_number(where, n, t) for n, t in zip(header, row, strict=True)]
+            _time_ns(where, row[0], values[0])
             if rows and values[0] < rows[-1][0]:
                 raise RecordingError(f"{where}: t_s = {values[0]} goes back in time")
             rows.append(values)
