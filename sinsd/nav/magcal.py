@@ -94,6 +94,12 @@ class MagCalParams:
     max_rms_residual_pct: float = 5.0
     """RMS of (|m_cal| − radius), % of the radius. Above it the field was not constant
     during the recording (a magnet or steel nearby, or a strong gradient)."""
+    min_spread_pct: float = 5.0
+    """Largest principal spread (std) of the raw samples, % of their mean magnitude |m|.
+    A sensor held still shows its noise only (under 2% even on BROAD's noisy sensor),
+    which an ellipsoid would fit as a sphere of noise. A full tumble spreads the samples
+    by about 0.58 times the field, above 5% of |m| unless the hard iron exceeds ten
+    times the field."""
 
     def __post_init__(self) -> None:
         if self.min_samples < 10:
@@ -108,6 +114,8 @@ class MagCalParams:
             raise ValueError(f"min_flatness must be in [0, 1), got {self.min_flatness}")
         if not self.max_rms_residual_pct > 0.0:
             raise ValueError(f"max_rms_residual_pct must be > 0, got {self.max_rms_residual_pct}")
+        if not 0.0 <= self.min_spread_pct < 100.0:
+            raise ValueError(f"min_spread_pct must be in [0, 100), got {self.min_spread_pct}")
 
 
 def _frozen_array(a: np.ndarray, shape: tuple[int, ...], name: str) -> np.ndarray:
@@ -387,6 +395,16 @@ def fit_ellipsoid(mag_uT: np.ndarray, params: MagCalParams = MagCalParams()) -> 
     spread = np.sqrt(np.clip(np.linalg.eigvalsh(d.T @ d / n), 0.0, None))
     if not spread[-1] > 0.0:
         raise MagCalError("all samples are identical: rotate the sensor through all orientations")
+    magnitude = float(np.mean(np.linalg.norm(m, axis=1)))
+    spread_pct = 100.0 * spread[-1] / magnitude
+    if spread_pct < params.min_spread_pct:
+        raise MagCalError(
+            f"the sensor was hardly turned: the samples vary by {spread[-1]:.2g} µT (std "
+            f"along their widest axis, {spread_pct:.2g}% of the {magnitude:.1f} µT they "
+            f"read, need {params.min_spread_pct:g}%) and {_directions(m, params)}: turn "
+            f"the sensor slowly through all orientations (a full turn about each axis, "
+            f"then tumble it) and record again"
+        )
     flatness = spread[0] / spread[-1]
     if flatness < params.min_flatness:
         raise MagCalError(
@@ -441,12 +459,27 @@ def fit_ellipsoid(mag_uT: np.ndarray, params: MagCalParams = MagCalParams()) -> 
             result,
         )
     if result.rms_residual_pct > params.max_rms_residual_pct:
+        if result.radius_uT < 0.5 * magnitude:
+            # A small cap of the sphere, fitted by a small sphere: no field has this radius.
+            cause = (
+                f"the fitted sphere is far smaller than the {magnitude:.1f} µT the samples "
+                f"read, so the sensor was most likely hardly turned: the samples "
+                f"{_directions(m, params)}"
+            )
+        else:
+            cause = "the field was not constant or the sensor was hardly turned"
         raise MagCalError(
             f"calibrated field magnitude varies too much (rms residual "
-            f"{result.rms_residual_pct:.1f}% of {result.radius_uT:.1f} µT, limit "
-            f"{params.max_rms_residual_pct:.1f}%): the field was not constant or the "
-            f"sensor was hardly turned; tumble it through all orientations, away from "
-            f"magnets, steel and motors",
+            f"{result.rms_residual_pct:.1f}% of the fitted radius {result.radius_uT:.3g} µT, "
+            f"limit {params.max_rms_residual_pct:.1f}%): {cause}; tumble it through all "
+            f"orientations, away from magnets, steel and motors",
             result,
         )
     return result
+
+
+def _directions(m: np.ndarray, params: MagCalParams) -> str:
+    """How many cells of the direction grid the raw samples point into, for a refusal."""
+    cells = params.coverage_cells
+    hit = round(direction_coverage(m, cells) * cells)
+    return f"point in {hit} of {cells} directions (need {math.ceil(params.min_coverage * cells)})"
