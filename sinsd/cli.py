@@ -139,15 +139,76 @@ def _truth_report(poses: list, truth) -> str:
 
 
 def cmd_calibrate(args: argparse.Namespace) -> int:
+    import contextlib
+    import os
+
     import numpy as np
 
     from sinsd import config
     from sinsd.nav import magcal
     from sinsd.recording import read_sensor_csv
 
+    def same(a: Path, b: Path) -> bool:
+        if a.exists() and b.exists():
+            return os.path.samefile(a, b)
+        return os.path.abspath(a) == os.path.abspath(b)
+
+    def target(path: str, option: str) -> Path:
+        """Where ``option`` will write (a link to a file: that file), checked before any
+        work is done."""
+        dest = Path(path)
+        if dest.is_symlink() and dest.is_file():
+            dest = dest.resolve()
+        if dest.is_dir():
+            raise CliError(f"{path}: {option} is a directory; give a file name")
+        if not dest.parent.is_dir():
+            state = "is not a directory" if dest.parent.exists() else "does not exist"
+            raise CliError(f"{path}: cannot write {option}: folder {dest.parent} {state}")
+        if not os.access(dest.parent, os.W_OK | os.X_OK) and not dest.exists():
+            raise CliError(
+                f"{path}: cannot write {option}: no permission to create files in {dest.parent}"
+            )
+        if same(dest, Path(args.input)):
+            raise CliError(f"{path}: {option} would overwrite the input recording")
+        return dest
+
+    def write(dest: Path, shown: str, write_to) -> None:
+        """Write a regular file through a temporary one beside it, so that a failure
+        leaves what was there; anything else (a device, a FIFO) is written in place."""
+        if dest.exists() and not dest.is_file():
+            tmp = None
+        else:
+            tmp = dest.with_name(f".{dest.name}.{os.getpid()}.tmp")
+        try:
+            write_to(dest if tmp is None else tmp)
+            if tmp is not None:
+                os.replace(tmp, dest)
+        except OSError as exc:
+            raise CliError(f"{shown}: cannot write: {exc.strerror or exc}") from None
+        finally:
+            if tmp is not None:
+                with contextlib.suppress(OSError):
+                    tmp.unlink(missing_ok=True)
+        print(f"wrote {shown}", file=sys.stderr)
+
+    out = target(args.out, "--out")
+    plot = None if not args.plot else target(args.plot, "--plot")
+    if plot is not None:
+        from sinsd.plotting import PlottingUnavailableError, plot_magcal, require_matplotlib
+
+        if same(plot, out):
+            raise CliError(f"{args.plot}: --plot and --out must be different files")
+        try:
+            require_matplotlib()
+        except PlottingUnavailableError as exc:
+            raise CliError(f"--plot: {exc}") from None
+
     mags = [row.mag_s_uT for row in read_sensor_csv(args.input) if row.mag_s_uT is not None]
     if not mags:
-        raise CliError(f"{args.input}: no magnetometer samples")
+        raise CliError(
+            f"{args.input}: no magnetometer samples (IMU rows only); calibrate needs the "
+            "field recorded while the sensor is turned through all orientations"
+        )
     raw = np.array(mags)
     try:
         cal = magcal.fit_ellipsoid(raw)
@@ -171,13 +232,9 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
         f"({before.std_pct:.2f} % → {after.std_pct:.2f} %)\n"
     )
     print(report, end="")
-    config.write_magcal(args.out, cal, note=f"fitted from {args.input}")
-    print(f"wrote {args.out}", file=sys.stderr)
-    if args.plot:
-        from sinsd.plotting import plot_magcal
-
-        plot_magcal(raw, cal, args.plot)
-        print(f"wrote {args.plot}", file=sys.stderr)
+    write(out, args.out, lambda p: config.write_magcal(p, cal, note=f"fitted from {args.input}"))
+    if plot is not None:
+        write(plot, args.plot, lambda p: plot_magcal(raw, cal, p))
     return 0
 
 
@@ -531,6 +588,14 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
     except BrokenPipeError:
         return 0
+    except OSError as exc:
+        # Files the offline commands read or write are the user's input: exit 2, no
+        # traceback. The daemon's OSErrors are hardware or transport (exit 1, its own).
+        if args.command not in ("replay", "calibrate", "simulate"):
+            raise
+        where = f"{exc.filename}: " if exc.filename else ""
+        print(f"sinsd {args.command}: error: {where}{exc.strerror or exc}", file=sys.stderr)
+        return 2
 
 
 if __name__ == "__main__":

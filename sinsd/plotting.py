@@ -14,18 +14,24 @@ import numpy as np
 
 from sinsd.nav.magcal import MagCalibration, magnitude_spread
 
-__all__ = ["plot_magcal"]
+__all__ = ["PlottingUnavailableError", "plot_magcal", "require_matplotlib"]
 
 _MAX_POINTS = 20_000  # points drawn per cloud; more only slows rendering
 
 
-def _require_matplotlib() -> None:
+class PlottingUnavailableError(RuntimeError):
+    """matplotlib cannot be imported; the message says how to install sinsd's plot extra."""
+
+
+def require_matplotlib() -> None:
+    """Raise :class:`PlottingUnavailableError` unless matplotlib imports; cheap to call first."""
     try:
         import matplotlib  # noqa: F401
     except ImportError as exc:
-        raise RuntimeError(
-            "plotting needs matplotlib, which is not installed: install sinsd[plot] "
-            "(pip install 'sinsd[plot]')"
+        what = "is not installed" if exc.name == "matplotlib" else f"cannot be imported ({exc})"
+        raise PlottingUnavailableError(
+            f"plotting needs matplotlib, which {what}: install sinsd's plot extra, "
+            "pip install 'sinsd[plot]' (from a source checkout: pip install '.[plot]')"
         ) from exc
 
 
@@ -35,7 +41,7 @@ def plot_magcal(raw_uT: np.ndarray, cal: MagCalibration, path: str | Path) -> Pa
     Three axis-plane projections of both point clouds with the calibrated sphere's
     outline, and histograms of |m| before and after calibration. Returns the path.
     """
-    _require_matplotlib()
+    require_matplotlib()
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
