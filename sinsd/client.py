@@ -14,6 +14,10 @@ behind, and counted); iteration blocks in the consumer's thread and ends when th
 subscription is closed. No Python thread is created, and the session is closed when
 the ``with`` block ends (or at interpreter exit, for a subscription never closed), so
 a client never keeps the interpreter from exiting.
+
+:func:`query` asks the control queryables (config, calibration, reset) over the
+daemon's Unix-domain control socket when this process may open it: with the default
+``[zenoh] control = "local"`` they answer nowhere else.
 """
 
 from __future__ import annotations
@@ -30,12 +34,16 @@ from typing import Any, Generic, TypeVar
 import zenoh
 
 from sinsd.transport.session import (
+    CONTROL_QUERYABLES,
     DEFAULT_ENDPOINT,
+    RESET_REQUEST,
     Keys,
     ZenohSettings,
     default_prefix,
+    find_control_socket,
     get_json,
     open_session,
+    unix_endpoint,
 )
 from sinsd.transport.status import Status
 from sinsd.transport.wire import (
@@ -57,6 +65,7 @@ __all__ = [
     "Status",
     "Subscription",
     "WireError",
+    "control_endpoint",
     "decode_imu",
     "decode_mag",
     "decode_pose",
@@ -229,6 +238,17 @@ def subscribe_mag(
     return contextlib.closing(Subscription(_keys(prefix).mag, decode_mag, connect, capacity))
 
 
+def control_endpoint(
+    prefix: str | None = None, control_socket: str | None = None
+) -> tuple[str | None, str]:
+    """The endpoint of the control socket of the daemon under ``prefix`` when a process
+    here may connect to it (``control_socket``, else where a daemon puts it by default:
+    its runtime directory, /run/sinsd, /tmp/sinsd-<uid>), and a note on what was tried
+    when none is usable."""
+    path, note = find_control_socket(_keys(prefix).prefix, control_socket)
+    return (None, note) if path is None else (unix_endpoint(path), "")
+
+
 def query(
     name: str,
     payload: str | bytes | None = None,
@@ -236,15 +256,29 @@ def query(
     prefix: str | None = None,
     connect: str | Sequence[str] | None = None,
     timeout_s: float = 2.0,
+    control_socket: str | None = None,
 ) -> list[tuple[bool, Any]]:
     """Ask the daemon's queryable ``name`` (status, config, calibration, reset).
 
     A payload sets (config: JSON or TOML overrides; calibration: JSON with
-    ``hard_iron_uT`` and ``soft_iron``). Returns every reply as (ok, JSON value); an
-    empty list when no daemon answered within ``timeout_s``.
+    ``hard_iron_uT`` and ``soft_iron``); ``reset`` sends the request ``{"reset": true}``
+    unless given another payload. The control queryables (config, calibration, reset)
+    are asked over the daemon's control socket when one is usable here
+    (:func:`control_endpoint`; ``control_socket`` names it), else via ``connect``, where
+    a daemon with ``[zenoh] control = "local"`` does not answer them. Returns every reply
+    as (ok, JSON value); an empty list when no daemon answered within ``timeout_s``.
     """
-    key = _keys(prefix).queryable(name)
+    keys = _keys(prefix)
+    key = keys.queryable(name)
+    if name == "reset" and payload is None:
+        payload = RESET_REQUEST
     data = payload.encode() if isinstance(payload, str) else payload
+    if name in CONTROL_QUERYABLES:
+        if control_socket:
+            connect = unix_endpoint(control_socket)
+        else:
+            local, _ = control_endpoint(keys.prefix)
+            connect = local or connect
     session = open_session(ZenohSettings.for_client(connect))
     try:
         # A fresh peer needs a moment to learn the daemon's queryables.

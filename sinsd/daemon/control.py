@@ -4,7 +4,11 @@ Layers, each later one winning: the configuration file; overrides set over Zenoh
 (``overrides.toml`` in the state directory); the calibration set over Zenoh
 (``magcal.toml`` there), else the file's ``[magnetometer] calibration``, else (simulated
 world) its ideal calibration. Sets are validated like a file and persisted before they
-are applied.
+are applied; ``sinsd config show|clear`` lists and removes the persisted files.
+
+Who may set them is ``[zenoh] control`` (:func:`zenoh_access`), enforced by the Zenoh
+session's access control; a reset needs the explicit request ``{"reset": true}``
+(:func:`reset_requested`).
 """
 
 from __future__ import annotations
@@ -19,8 +23,17 @@ from typing import Any, Final
 
 from sinsd import config
 from sinsd.config import Config, ConfigError
+from sinsd.transport.session import (
+    Control,
+    Keys,
+    TlsSettings,
+    TransportError,
+    ZenohSettings,
+    runtime_directory,
+    socket_name,
+)
 
-__all__ = ["MAGCAL_FILE", "OVERRIDES_FILE", "Settings"]
+__all__ = ["MAGCAL_FILE", "OVERRIDES_FILE", "Settings", "reset_requested", "zenoh_access"]
 
 log = logging.getLogger("sinsd")
 
@@ -32,6 +45,69 @@ def _atomic_write(path: Path, text: str) -> None:
     tmp = path.with_name(f".{path.name}.tmp")
     tmp.write_text(text, encoding="utf-8")
     os.replace(tmp, path)
+
+
+_TLS_KEYS: Final = ("tls_root_ca_certificate", "tls_certificate", "tls_private_key")
+
+
+def zenoh_access(
+    cfg: Config, keys: Keys, environ: Mapping[str, str] | None = None
+) -> tuple[ZenohSettings, Control]:
+    """The daemon's Zenoh session settings and who may use its control queryables, from
+    ``[zenoh]``; ConfigError for contradictory keys (before anything is opened)."""
+    z = cfg.zenoh
+
+    def fail(key: str, msg: str) -> ConfigError:
+        return ConfigError(f"{cfg.source}: zenoh.{key}: {msg}")
+
+    tls = None
+    given = [k for k in _TLS_KEYS if getattr(z, k)]
+    if given:
+        missing = [k for k in _TLS_KEYS if k not in given]
+        if missing:
+            raise fail(missing[0], f"needed with {', '.join(given)} (mutual TLS needs all three)")
+        tls = TlsSettings(z.tls_root_ca_certificate, z.tls_certificate, z.tls_private_key)
+        try:
+            tls.check()
+        except TransportError as exc:
+            raise ConfigError(f"{cfg.source}: zenoh: {exc}") from None
+    tls_endpoints = [e for e in (*z.listen, *z.connect) if e.startswith("tls/")]
+    if tls is None and tls_endpoints:
+        raise fail("tls_certificate", f"{tls_endpoints[0]} needs {', '.join(_TLS_KEYS)}")
+    if tls is None and z.control_tls:
+        raise fail("control_tls", f"needs {', '.join(_TLS_KEYS)}")
+    mode = z.control
+    if mode == "local" and z.mode == "client":
+        log.warning(
+            "[zenoh] control = 'local' needs mode = 'peer' (a client session cannot listen "
+            "on the control socket): the control queryables are off"
+        )
+        mode = "off"
+    socket = z.control_socket or str(runtime_directory(environ) / socket_name(keys.prefix))
+    try:
+        control = Control(mode, socket if mode == "local" else "", z.control_tls)
+    except TransportError as exc:
+        raise fail("control_socket", str(exc)) from None
+    settings = ZenohSettings(
+        z.mode,
+        (*z.listen, *control.listen),
+        z.connect,
+        z.multicast_scouting,
+        tls,
+        control.access_control(keys),
+    )
+    return settings, control
+
+
+def reset_requested(text: str | None) -> bool:
+    """True for the explicit reset request, a JSON object with ``"reset": true``."""
+    if not text:
+        return False
+    try:
+        doc = json.loads(text)
+    except json.JSONDecodeError:
+        return False
+    return isinstance(doc, dict) and doc.get("reset") is True
 
 
 def parse_document(text: str, what: str) -> dict[str, Any]:
@@ -119,7 +195,11 @@ class Settings:
             )
         if "calibration" in doc.get("magnetometer", {}):
             raise ConfigError("config: set the calibration through the calibration queryable")
-        merged = config.merge_overrides(self.overrides, doc)
+        # From the file as it is now, not as it was at start: `sinsd config clear` may
+        # have removed it meanwhile, and a set must not write cleared overrides back.
+        path = self.state_dir / OVERRIDES_FILE
+        current = config.read_toml(path) if path.exists() else {}
+        merged = config.merge_overrides(current, doc)
         cfg = self._effective(config.load_with_overrides(self.config_path, merged, "config"))
         self.state_dir.mkdir(parents=True, exist_ok=True)
         _atomic_write(
