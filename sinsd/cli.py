@@ -435,6 +435,65 @@ def cmd_status(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_config(args: argparse.Namespace) -> int:
+    """``config show``: the overrides and calibration set over Zenoh and persisted in the
+    state directory; ``config clear``: remove them (the daemon may be stopped)."""
+    from sinsd import config
+    from sinsd.daemon.control import MAGCAL_FILE, OVERRIDES_FILE
+
+    cfg = config.load(args.config)
+    base = Path(args.state_directory) if args.state_directory else config.state_directory(cfg)
+    state = base / "sim" if args.sim else base
+    overrides, magcal = state / OVERRIDES_FILE, state / MAGCAL_FILE
+    if args.action == "show":
+        for path, what in ((overrides, "overrides"), (magcal, "calibration")):
+            try:
+                text = path.read_text(encoding="utf-8")
+            except FileNotFoundError:
+                print(f"# {what}: none ({path} does not exist)")
+                continue
+            except (OSError, UnicodeDecodeError) as exc:
+                raise CliError(f"{path}: cannot read: {getattr(exc, 'strerror', exc)}") from None
+            print(f"# {what}: {path}\n{text.rstrip()}")
+        sim = base / "sim"
+        if not args.sim and any((sim / f).exists() for f in (OVERRIDES_FILE, MAGCAL_FILE)):
+            print(f"# `sinsd run --sim` keeps its own in {sim}: add --sim to see them")
+        print(
+            f"# these win over {cfg.source}; `sinsd config clear` removes the overrides, "
+            "--calibration the calibration too",
+            file=sys.stderr,
+        )
+        return 0
+    targets = [p for p in ((overrides, magcal) if args.calibration else (overrides,)) if p.exists()]
+    if not targets:
+        what = "overrides or calibration" if args.calibration else "overrides"
+        print(f"config clear: no persisted {what} in {state}", file=sys.stderr)
+        return 0
+    names = ", ".join(map(str, targets))
+    if not args.yes:
+        if not sys.stdin.isatty():
+            raise CliError(f"would remove {names}: add --yes (no terminal to ask)")
+        answer = input(f"remove {names}? [y/N] ").strip().lower()
+        if answer not in ("y", "yes"):
+            print("config clear: nothing removed", file=sys.stderr)
+            return 1
+    for path in targets:
+        try:
+            path.unlink()
+        except FileNotFoundError:
+            pass
+        except OSError as exc:
+            raise CliError(f"{path}: cannot remove: {exc.strerror}") from None
+        print(f"removed {path}", file=sys.stderr)
+    print(
+        "config clear: a running sinsd keeps the values it has until it restarts "
+        "(`sudo systemctl restart sinsd` for the service, or stop and start `sinsd run`); "
+        "its next set over Zenoh starts from the files as they are now",
+        file=sys.stderr,
+    )
+    return 0
+
+
 SCENARIO_NAMES = ("static", "chair", "tumble", "handheld")
 """As ``sinsd.sim.trajectory.SCENARIOS`` (checked by a test): building the parser imports
 no numpy."""
@@ -573,6 +632,28 @@ def build_parser() -> argparse.ArgumentParser:
     st.add_argument("--timeout", type=float, default=2.0, metavar="S", help="wait (2 s)")
     st.add_argument("--json", action="store_true", help="print the raw status JSON")
     st.set_defaults(func=cmd_status)
+
+    cf = sub.add_parser(
+        "config",
+        help="show or clear the overrides and calibration set over Zenoh",
+        description="What a running daemon was told over Zenoh persists in its state "
+        "directory (overrides.toml, magcal.toml) and wins over the configuration file at "
+        "every start. `show` prints those files, `clear` removes them; neither needs the "
+        "daemon running.",
+    )
+    cf.add_argument("action", choices=("show", "clear"), help="show or clear")
+    cf.add_argument("--config", help="the daemon's sinsd.toml (for [daemon] state_directory)")
+    cf.add_argument(
+        "--state-directory",
+        metavar="DIR",
+        help="the daemon's state directory (default: [daemon] state_directory, else "
+        "$STATE_DIRECTORY, $XDG_STATE_HOME/sinsd or ~/.local/state/sinsd; the service's "
+        "is /var/lib/sinsd)",
+    )
+    cf.add_argument("--sim", action="store_true", help="the files of `sinsd run --sim`")
+    cf.add_argument("--calibration", action="store_true", help="clear: remove the calibration too")
+    cf.add_argument("--yes", action="store_true", help="clear: do not ask")
+    cf.set_defaults(func=cmd_config)
     return p
 
 
