@@ -236,12 +236,6 @@ def test_after_a_missed_drdy_edge_the_fallback_poll_recovers(fault: str) -> None
     assert mag.stats.lost_edges == (1 if fault == "dropped" else 0)
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="sinsd bug: Rm3100.poll with a DRDY line stamps the fallback read as an edge at "
-    "the poll time (t_sigma_ns 0), though the measurement completed up to 1.5 periods "
-    "before; it should bracket it like a STATUS poll (ContinuousTiming.ready)",
-)
 def test_the_fallback_sample_after_a_missed_edge_is_stamped_within_its_sigma() -> None:
     world, mag, _ = _bring_up(line=True, mag_clock_offset=0.0)
     faults = world.faults.mag_drdy
@@ -256,12 +250,6 @@ def test_the_fallback_sample_after_a_missed_edge_is_stamped_within_its_sigma() -
     assert abs(err[0]) <= sigma[0] + world.edge_latency_ns
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="sinsd bug: after a failed measurement read Rm3100._read_stamped still calls "
-    "ContinuousTiming.read_done, as if DRDY had been cleared: the retry brackets the "
-    "completion from after the failed read, which is too late",
-)
 def test_a_failed_read_does_not_shrink_the_next_stamps_interval() -> None:
     world, mag, bus = _bring_up(line=False, mag_clock_offset=0.0)
 

@@ -355,17 +355,7 @@ def test_world_faults_reach_the_driver_and_pipeline_counters() -> None:
 
 @pytest.mark.parametrize(
     "mag",
-    [
-        True,
-        pytest.param(
-            False,
-            marks=pytest.mark.xfail(
-                strict=True,
-                reason="sinsd bug: without a magnetometer run_sync waits for the IMU until "
-                "until_ns, not imu_timeout_s, so a silent IMU is never reported",
-            ),
-        ),
-    ],
+    [True, False],
 )
 def test_a_silent_imu_ends_run_sync_with_a_timeout(mag: bool) -> None:
     factory, sensors = _sensors(16, mag=mag)

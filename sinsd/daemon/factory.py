@@ -389,6 +389,7 @@ def run_sync(
             )
         mag_on = mag is not None and not sensors.mag_off
         wake_ns = min(until_ns, mag.next_poll_ns) if mag_on else until_ns
+        wake_ns = min(wake_ns, last_imu_ns + timeout_ns + 1)  # a silent IMU is noticed
         if sensors.imu_off:
             wake_ns = min(wake_ns, sensors.imu_retry_ns)
             sensors.factory.sleep(max(wake_ns - now, 0) / NS_PER_S)

@@ -259,8 +259,18 @@ class ContinuousTiming:
         if self._first_in_window:
             self.early_windows += 1
             self._margin_ns = min(2 * self._margin_ns, self._nominal_ns // 2)
+        return self.found(now_ns)
+
+    def found(self, now_ns: int) -> tuple[int, int]:
+        """Data found ready at ``now_ns`` without its DRDY edge (missed, or a read failed):
+        bracketed like a STATUS poll, but no sign of a late window."""
         lo = max(self._not_ready_ns, now_ns - round(self.period_ns))
         return self._done((lo + now_ns) // 2, (now_ns - lo) // 2)
+
+    def read_failed(self, now_ns: int) -> None:
+        """The read after a completion failed: poll again after one interval."""
+        self._first_in_window = False
+        self.next_poll_ns = now_ns + self._interval_ns
 
     def edge(self, edge_ns: int) -> tuple[int, int]:
         """Completion at a DRDY edge (or, after a missed edge, seen at ``edge_ns``)."""
@@ -493,7 +503,8 @@ class Rm3100:
             timing.not_ready(now)
             return None
         if self.drdy is not None:
-            t_ns, sigma_ns = timing.edge(now)
+            # Its edge was missed: the completion lies between the last check and now.
+            t_ns, sigma_ns = timing.found(now)
         else:
             t_ns, sigma_ns = timing.ready(now)
         return self._read_stamped(t_ns, sigma_ns)
@@ -513,9 +524,11 @@ class Rm3100:
 
     def _read_stamped(self, t_ns: int, sigma_ns: int) -> MagSample | None:
         r = self.read_measurement()
-        self.timing.read_done(self._clock_ns())
         if r is None:
+            # DRDY is still set: look again soon, with the completion interval as it was.
+            self.timing.read_failed(self._clock_ns())
             return None
+        self.timing.read_done(self._clock_ns())
         t_ns = max(t_ns, self.timing.last_t_ns + 1)
         self.timing.last_t_ns = t_ns
         return MagSample(t_ns=t_ns, mag_s_uT=r.mag_s_uT, t_sigma_ns=sigma_ns)
