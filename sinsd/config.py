@@ -227,6 +227,141 @@ class DaemonConfig:
         validate(self)
 
 
+_INJECT_RATES = (
+    "checksum",
+    "counter_jump",
+    "drdy_miss",
+    "drdy_drop",
+    "imu_spi_error",
+    "mag_spi_error",
+)
+_INJECT_EPISODES = ("imu_dead", "mag_dead", "mag_disturbance")
+_INJECT_NAMES = (*_INJECT_RATES, "mag_spi_burst", *_INJECT_EPISODES, "time_jump", "seed")
+_NUMBER = r"[+-]?(?:\d+(?:\.\d*)?|\.\d+)(?:[eE][+-]?\d+)?"
+_MAG_SPI_BURST = 5
+
+
+@dataclass(frozen=True, slots=True)
+class InjectSpec:
+    """``[sim] inject``, parsed: the faults the simulated world injects while it runs.
+
+    Probabilities are drawn at each IMU sample (``mag_spi_error``: at each magnetometer
+    measurement) from the injector's own RNG (``seed``). Episodes are (start, duration)
+    in seconds and ``time_jump`` times in seconds, all counted from when injection
+    starts: the first IMU burst read, once the daemon is up. Falsy when it injects
+    nothing; ``str()`` gives the spec back in canonical form.
+    """
+
+    checksum: float = 0.0
+    """A burst clocked out with a bad checksum."""
+    counter_jump: float = 0.0
+    """DATA_CNTR skips ahead (as if samples were missed)."""
+    drdy_miss: float = 0.0
+    """The IMU's data-ready edge is lost on the wire (the kernel never sees it)."""
+    drdy_drop: float = 0.0
+    """The edge is seen by the kernel but dropped before it is read."""
+    imu_spi_error: float = 0.0
+    """One IMU SPI transfer fails (EIO)."""
+    mag_spi_error: float = 0.0
+    """A burst of ``mag_spi_burst`` magnetometer SPI transfers fails (EIO)."""
+    mag_spi_burst: int = _MAG_SPI_BURST
+    """Transfers in a row each magnetometer SPI error burst fails (5: the driver gives up)."""
+    imu_dead: tuple[tuple[float, float], ...] = ()
+    """ADIS16470 MISO stuck at zeros from start for duration, then back."""
+    mag_dead: tuple[tuple[float, float], ...] = ()
+    """RM3100 MISO stuck at zeros from start for duration, then back."""
+    mag_disturbance: tuple[tuple[float, float], ...] = ()
+    """A 30 µT field offset (nav frame, east) from start for duration."""
+    time_jump: tuple[float, ...] = ()
+    """One IMU edge timestamp 50 ms back at each of these times."""
+    seed: int = 0
+
+    def __bool__(self) -> bool:
+        return any(getattr(self, n) for n in (*_INJECT_RATES, *_INJECT_EPISODES, "time_jump"))
+
+    def __str__(self) -> str:
+        items = [f"{n}={getattr(self, n):.12g}" for n in _INJECT_RATES if getattr(self, n)]
+        if self.mag_spi_burst != _MAG_SPI_BURST:
+            items.append(f"mag_spi_burst={self.mag_spi_burst}")
+        for n in _INJECT_EPISODES:
+            items += [f"{n}={t:.12g}+{d:.12g}" for t, d in getattr(self, n)]
+        items += [f"time_jump={t:.12g}" for t in self.time_jump]
+        if self.seed:
+            items.append(f"seed={self.seed}")
+        return ",".join(items)
+
+    @classmethod
+    def parse(cls, value: object) -> InjectSpec:
+        """``name=value,...``: probabilities ``checksum``, ``counter_jump``, ``drdy_miss``,
+        ``drdy_drop``, ``imu_spi_error``, ``mag_spi_error`` in [0, 1]; ``mag_spi_burst=N``;
+        episodes ``imu_dead``, ``mag_dead``, ``mag_disturbance`` as ``START+DURATION`` (s,
+        repeatable); ``time_jump=T`` (s, repeatable); ``seed=N``. ValueError naming the
+        item that is wrong."""
+        if isinstance(value, InjectSpec):
+            return value
+        if not isinstance(value, str):
+            raise ValueError(f"expected a string of name=value items, got {value!r}")
+        kw: dict[str, Any] = {}
+        lists: dict[str, list[Any]] = {n: [] for n in (*_INJECT_EPISODES, "time_jump")}
+        for item in (x.strip() for x in value.split(",")):
+            if not item:
+                if value.strip():
+                    raise ValueError(f"empty item in {value!r}")
+                continue
+            name, eq, text = (x.strip() for x in item.partition("="))
+            if name not in _INJECT_NAMES:
+                near = difflib.get_close_matches(name, _INJECT_NAMES, n=1)
+                known = ", ".join(_INJECT_NAMES)
+                hint = f"did you mean {near[0]!r}?" if near else f"known: {known}"
+                raise ValueError(f"unknown fault {name!r}; {hint}")
+            if not eq or not text:
+                raise ValueError(f"{name}: needs a value ({name}=...)")
+            if name in lists:
+                lists[name].append(_inject_times(name, text))
+                continue
+            if name in kw:
+                raise ValueError(f"{name}: given twice")
+            if name in _INJECT_RATES:
+                p = _inject_number(name, text, "a probability in [0, 1]")
+                if not 0.0 <= p <= 1.0:
+                    raise ValueError(f"{name}: expected a probability in [0, 1], got {text!r}")
+                kw[name] = p
+            else:
+                low = 1 if name == "mag_spi_burst" else 0
+                if not re.fullmatch(r"\d+", text) or int(text) < low:
+                    raise ValueError(f"{name}: expected an integer ≥ {low}, got {text!r}")
+                kw[name] = int(text)
+        return cls(**kw, **{n: tuple(v) for n, v in lists.items()})
+
+
+def _parse_inject(value: object) -> InjectSpec | None:
+    """``[sim] inject``: None for an empty spec (nothing injected), else the spec."""
+    if value is None or (isinstance(value, str) and not value.strip()):
+        return None
+    return InjectSpec.parse(value)
+
+
+def _inject_number(name: str, text: str, what: str) -> float:
+    if not re.fullmatch(_NUMBER, text) or not math.isfinite(float(text)):
+        raise ValueError(f"{name}: expected {what}, got {text!r}")
+    return float(text)
+
+
+def _inject_times(name: str, text: str) -> Any:
+    if name == "time_jump":
+        t = _inject_number(name, text, "a time in s after injection starts")
+        if t < 0:
+            raise ValueError(f"{name}: the time must be ≥ 0, got {text!r}")
+        return t
+    m = re.fullmatch(rf"({_NUMBER})\s*\+\s*({_NUMBER})", text)
+    if m is None:
+        raise ValueError(f"{name}: expected START+DURATION in s (e.g. 30+2), got {text!r}")
+    t, d = float(m.group(1)), float(m.group(2))
+    if not (math.isfinite(t) and math.isfinite(d) and t >= 0 and d > 0):
+        raise ValueError(f"{name}: needs START ≥ 0 and DURATION > 0, got {text!r}")
+    return (t, d)
+
+
 @dataclass(frozen=True, slots=True)
 class SimConfig:
     """``[sim]``: the simulated world of ``sinsd run --sim`` and its fault injection."""
@@ -254,6 +389,19 @@ class SimConfig:
         doc="test hook: stall the sampling loop this long after the start; 0: never",
     )
     loop_stall_s: float = param(0.0, unit="s", ge=0, doc="test hook: how long the stall lasts")
+    inject: InjectSpec | None = param(
+        None,
+        parse=_parse_inject,
+        show=lambda spec: "" if spec is None else str(spec),
+        doc="faults to inject while running, comma-separated name=value (also `sinsd run "
+        "--inject`): per-sample probabilities checksum, counter_jump, drdy_miss (IMU "
+        "data-ready edge lost on the wire), drdy_drop (dropped by the kernel), imu_spi_error, "
+        "mag_spi_error (per magnetometer measurement: a burst of mag_spi_burst, default 5, "
+        "failed transfers); episodes START+DURATION in s imu_dead, mag_dead (MISO stuck, then "
+        "back), mag_disturbance (30 µT); time_jump=T (one IMU timestamp 50 ms back); seed=N. "
+        "Times count from the first IMU burst read. Example: "
+        "checksum=0.01,drdy_miss=0.001,imu_dead=30+2",
+    )
 
     def __post_init__(self) -> None:
         validate(self)
@@ -701,6 +849,8 @@ def load_magcal(path: str | Path) -> MagCalibration:
         data = tomllib.loads(path.read_text(encoding="utf-8"))
     except OSError as exc:
         raise ConfigError(f"{path}: cannot read calibration: {exc.strerror}") from None
+    except UnicodeDecodeError:
+        raise ConfigError(f"{path}: calibration is not a text file (TOML)") from None
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"{path}: calibration is not valid TOML: {exc}") from None
     table = data.get("magnetometer")
