@@ -112,8 +112,14 @@ class SimFactory:
 
     ``realtime`` runs the world on its own thread against CLOCK_MONOTONIC (the daemon);
     otherwise on a simulated clock that the drivers' waits advance (``simulate``). The
-    faults of ``[sim]`` are set on the chips here. ``world_kwargs`` go to the world.
+    faults of ``[sim]`` are set on the chips here, and ``[sim] inject`` is handed to the
+    world, which injects those faults from its own event loop (counts in
+    ``world.injected``). ``world_kwargs`` go to the world.
     """
+
+    REALTIME_HISTORY = 4096
+    """Event records a real-time world keeps (``World.history``): a daemon runs for months,
+    and nothing reads more than the latest few seconds there."""
 
     def __init__(
         self,
@@ -125,13 +131,16 @@ class SimFactory:
     ) -> None:
         from sinsd.sim.world import World
 
+        defaults: dict[str, Any] = {"inject": sim.inject or None}
+        if realtime:
+            defaults["history"] = self.REALTIME_HISTORY
         self.world: World = World(
             sim.scenario,
             sim.duration_s,
             seed=sim.seed,
             realtime=realtime,
             mag_drdy_line=sim.mag_drdy_line if mag_drdy_line is None else mag_drdy_line,
-            **world_kwargs,
+            **(defaults | world_kwargs),
         )
         f = self.world.faults
         f.adis.dead = sim.imu_dead or None
@@ -170,7 +179,15 @@ class SimFactory:
             self.world.start()
 
     def close(self) -> None:
-        self.world.close()
+        world = self.world
+        try:
+            world.close()
+        finally:
+            inj = world.injected
+            if inj.started_ns >= 0:
+                import logging
+
+                logging.getLogger("sinsd").info("simulated faults injected in all: %s", inj)
 
 
 @dataclass(slots=True)

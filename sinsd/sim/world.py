@@ -28,12 +28,23 @@ iron and noise); the model takes it when each axis completes. With ``mag_drdy_li
 DRDY pin is a second data-ready line with an edge at each completion that raises it.
 
 Fault injection: ``world.faults`` gathers the chip models' ``faults`` and the lines'
-:class:`EdgeFaults` (missing and dropped edges).
+:class:`EdgeFaults` (missing and dropped edges), to be set by hand. ``inject`` (an
+:class:`InjectionSpec`, e.g. ``sinsd.config.InjectSpec``) has the world inject faults
+itself, from its own event loop: at each IMU output instant and each magnetometer
+measurement it draws from the injector's own seeded RNG (a fixed number of draws per
+event, so a run on the simulated clock is reproduced exactly), and timed episodes start
+and end at the events nearest their times. Injection starts at the first IMU burst read
+(the drivers are up by then; a fault during bring-up would only stop the start-up), and
+every time in the spec counts from then. :attr:`World.injected` counts what was injected
+and what of it reached a driver, so that tests and the soak can hold the drivers'
+counters against it. In real time the counts are also logged every 10 s.
 """
 
 from __future__ import annotations
 
 import contextlib
+import dataclasses
+import logging
 import math
 import os
 import select
@@ -42,7 +53,7 @@ import time
 from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Final
+from typing import TYPE_CHECKING, Final, Protocol
 
 import numpy as np
 
@@ -56,9 +67,12 @@ from sinsd.hw.emulated import (
     Rm3100Model,
     rm3100_axis_time_ns,
 )
+from sinsd.hw.emulated.adis16470 import ADIS16470_ADDR
+from sinsd.hw.emulated.rm3100 import RM3100_ADDR
 from sinsd.sim.sensor_errors import (
     Adis16470ErrorParams,
     Adis16470Errors,
+    FieldOffset,
     MagneticEnvironment,
     Rm3100ErrorParams,
     Rm3100Errors,
@@ -75,8 +89,13 @@ if TYPE_CHECKING:
     from types import TracebackType
 
 __all__ = [
+    "COUNTER_JUMP_SAMPLES",
     "DEFAULT_START_NS",
+    "MAG_DISTURBANCE_UT",
+    "TIME_JUMP_NS",
     "EdgeFaults",
+    "Injected",
+    "InjectionSpec",
     "SimClock",
     "SimDataReady",
     "World",
@@ -94,6 +113,17 @@ _KEEP_BLOCKS: Final = 2 + -(-2000 // _BLOCK_SAMPLES)
 _RT_RECHECK_S: Final = 0.02
 """Longest real-time sleep before the schedule is looked at again (a driver may reconfigure)."""
 _RT_JOIN_S: Final = 2.0
+
+COUNTER_JUMP_SAMPLES: Final = 3
+"""Samples an injected ``counter_jump`` makes DATA_CNTR skip (it advances by 1 + this)."""
+TIME_JUMP_NS: Final = 50_000_000
+"""How far back an injected ``time_jump`` stamps one IMU data-ready edge."""
+MAG_DISTURBANCE_UT: Final = (30.0, 0.0, 0.0)
+"""Field offset of an injected ``mag_disturbance``: 30 µT, nav frame (ENU: east)."""
+_INJECT_LOG_S: Final = 10.0
+"""Period of the injected-counts log line in real time."""
+
+log = logging.getLogger("sinsd")
 
 
 # --- clock ---------------------------------------------------------------------------------------
@@ -217,10 +247,12 @@ class SimDataReady:
 
     # -- world side --
 
-    def raise_edge(self, t_ns: int) -> bool:
+    def raise_edge(self, t_ns: int, *, stamp_ns: int | None = None) -> bool:
         """An edge with kernel timestamp ``t_ns``; True if it will be delivered.
 
-        Timestamps must increase. After ``close`` edges are ignored.
+        Timestamps must increase. ``stamp_ns`` is a different timestamp to deliver (an
+        injected glitch; the order is still checked on ``t_ns``). After ``close`` edges
+        are ignored.
         """
         with self._lock:
             if self._closed:
@@ -247,7 +279,7 @@ class SimDataReady:
                 self.edges_dropped += 1
                 return False
             was_empty = not self._pending
-            self._pending.append(Edge(t_ns, self._seq))
+            self._pending.append(Edge(t_ns if stamp_ns is None else stamp_ns, self._seq))
             if len(self._pending) > self.buffer_size:
                 self._pending.popleft()  # the kernel drops the oldest event
                 self.edges_dropped += 1
@@ -449,6 +481,288 @@ class _LockedBus:
             return self.model.transfer(tx)
 
 
+# --- fault injection -----------------------------------------------------------------------------
+
+
+class InjectionSpec(Protocol):
+    """What the world injects (``sinsd.config.InjectSpec`` is one; sim does not import it).
+
+    Probabilities per IMU output sample (``mag_spi_error``: per magnetometer measurement);
+    episodes (start, duration) and times in s after injection starts."""
+
+    checksum: float
+    counter_jump: float
+    drdy_miss: float
+    drdy_drop: float
+    imu_spi_error: float
+    mag_spi_error: float
+    mag_spi_burst: int
+    imu_dead: tuple[tuple[float, float], ...]
+    mag_dead: tuple[tuple[float, float], ...]
+    mag_disturbance: tuple[tuple[float, float], ...]
+    time_jump: tuple[float, ...]
+    seed: int
+
+
+@dataclass(slots=True)
+class Injected:
+    """What the world's fault injection did since it started; :attr:`World.injected` is a
+    copy. Each ``*_read`` / ``*_failed*`` count is the part that reached a driver, which
+    is what a driver's counter can be held against (``imu.stats.corrupt_bursts >=
+    checksum_read + imu_dead_bursts``, ``imu.stats.bus_errors >= imu_spi_failed_burst``,
+    ``mag.stats.bus_errors >= mag_spi_failed_data``)."""
+
+    started_ns: int = -1
+    """Clock time injection started (the first IMU burst read); -1: not yet."""
+    checksum: int = 0
+    """Bursts set to carry a bad checksum (at most one pending at a time)."""
+    checksum_read: int = 0
+    """Of those, bursts clocked out to a driver with the bad checksum."""
+    counter_jump: int = 0
+    """DATA_CNTR jumps, each skipping COUNTER_JUMP_SAMPLES samples."""
+    drdy_miss: int = 0
+    """IMU data-ready edges lost on the wire."""
+    drdy_drop: int = 0
+    """IMU data-ready edges the kernel dropped."""
+    imu_spi_error: int = 0
+    """IMU SPI transfers set to fail (at most one pending at a time)."""
+    imu_spi_failed: int = 0
+    """Of those, transfers that failed (a driver saw EIO)."""
+    imu_spi_failed_burst: int = 0
+    """Of those, burst reads (the data path, where the driver counts bus errors)."""
+    mag_spi_error: int = 0
+    """Magnetometer SPI error bursts (``mag_spi_burst`` transfers each, one at a time)."""
+    mag_spi_failed: int = 0
+    """Magnetometer transfers that failed."""
+    mag_spi_failed_data: int = 0
+    """Of those, STATUS and measurement reads (the data path)."""
+    imu_dead: int = 0
+    """Dead-IMU episodes begun."""
+    imu_dead_bursts: int = 0
+    """Burst reads answered by the stuck MISO (all zeros)."""
+    mag_dead: int = 0
+    """Dead-magnetometer episodes begun."""
+    mag_disturbance: int = 0
+    """Field disturbance episodes begun."""
+    time_jump: int = 0
+    """IMU edges stamped TIME_JUMP_NS back."""
+
+    def __str__(self) -> str:
+        """``name=count`` for every count (what the daemon logs)."""
+        counts = dataclasses.asdict(self)
+        del counts["started_ns"]
+        return " ".join(f"{k}={v}" for k, v in counts.items())
+
+
+_ADIS_BURST_CMD: Final = ADIS16470_ADDR["GLOB_CMD"]
+"""First byte of the ADIS16470 burst command (0x6800)."""
+_RM_DATA_READS: Final = frozenset(0x80 | RM3100_ADDR[r] for r in ("STATUS", "MX2"))
+"""First bytes of the RM3100 reads on a driver's data path (STATUS, MX..MZ)."""
+_N_IMU_DRAWS: Final = 5
+
+
+def _active(episodes: tuple[tuple[float, float], ...], t_s: float) -> bool:
+    return any(start <= t_s < start + length for start, length in episodes)
+
+
+class _Injector:
+    """The world's fault injection; every method runs under the world's lock (or on the
+    simulated clock's single thread)."""
+
+    def __init__(self, world: World, spec: InjectionSpec) -> None:
+        self.world = world
+        self.spec = spec
+        imu_seq, mag_seq = np.random.SeedSequence(int(spec.seed)).spawn(2)
+        self._imu_rng = np.random.default_rng(imu_seq)
+        self._mag_rng = np.random.default_rng(mag_seq)
+        self.counts = Injected()
+        self._jumps = sorted(spec.time_jump)
+        self._imu_dead_on = False
+        self._mag_dead_on = False
+        self._disturbed_on = False
+        self._imu_dead_before: str | None = None
+        self._mag_dead_before: str | None = None
+        self._checksum_pending = 0
+        self._imu_spi_pending = 0
+        self._mag_spi_pending = 0
+        self._jump_now = False
+        self._miss = False
+        self._drop = False
+        self._next_log_ns = 0
+
+    @property
+    def started(self) -> bool:
+        return self.counts.started_ns >= 0
+
+    def start(self, now_ns: int) -> None:
+        w, spec = self.world, self.spec
+        self.counts.started_ns = now_ns
+        self._next_log_ns = now_ns + round(_INJECT_LOG_S * NS_PER_S)
+        t0_s = float(w.time_s(now_ns))
+        if spec.mag_disturbance:
+            offsets = tuple(
+                FieldOffset(t0_s + a, t0_s + a + d, MAG_DISTURBANCE_UT, "n", min(0.5, d / 2))
+                for a, d in spec.mag_disturbance
+            )
+            env = w.environment
+            w.environment = dataclasses.replace(env, disturbances=env.disturbances + offsets)
+        log.info("simulated faults: injecting %s from now (CLOCK_MONOTONIC %d ns)", spec, now_ns)
+
+    def _t_s(self, now_ns: int) -> float:
+        return (now_ns - self.counts.started_ns) / NS_PER_S
+
+    def episodes(self, now_ns: int) -> None:
+        """Start and end the timed episodes due at ``now_ns``."""
+        spec, c = self.spec, self.counts
+        t = self._t_s(now_ns)
+        if spec.imu_dead and _active(spec.imu_dead, t) != self._imu_dead_on:
+            f = self.world.adis.faults
+            self._imu_dead_on = not self._imu_dead_on
+            if self._imu_dead_on:
+                c.imu_dead += 1
+                self._imu_dead_before, f.dead = f.dead, "zeros"
+                log.warning("simulated faults: ADIS16470 MISO stuck at zeros (t = %.3f s)", t)
+            else:
+                f.dead = self._imu_dead_before
+                log.warning("simulated faults: ADIS16470 answers again (t = %.3f s)", t)
+        if spec.mag_dead and _active(spec.mag_dead, t) != self._mag_dead_on:
+            f = self.world.rm3100.faults
+            self._mag_dead_on = not self._mag_dead_on
+            if self._mag_dead_on:
+                c.mag_dead += 1
+                self._mag_dead_before, f.dead = f.dead, "zeros"
+                log.warning("simulated faults: RM3100 MISO stuck at zeros (t = %.3f s)", t)
+            else:
+                f.dead = self._mag_dead_before
+                log.warning("simulated faults: RM3100 answers again (t = %.3f s)", t)
+        if spec.mag_disturbance and _active(spec.mag_disturbance, t) != self._disturbed_on:
+            self._disturbed_on = not self._disturbed_on
+            if self._disturbed_on:
+                c.mag_disturbance += 1
+            log.warning(
+                "simulated faults: magnetic disturbance of 30 µT %s (t = %.3f s)",
+                "begins" if self._disturbed_on else "ends",
+                t,
+            )
+
+    def before_imu_tick(self, now_ns: int) -> None:
+        """An IMU output instant: episodes, this instant's draws, the chip's faults set."""
+        self.episodes(now_ns)
+        spec, c, f = self.spec, self.counts, self.world.adis.faults
+        u = self._imu_rng.random(_N_IMU_DRAWS)
+        # A due time jump takes this instant alone, so that its sample reaches the
+        # pipeline with the stamp that went back (while the chip answers).
+        self._jump_now = bool(self._jumps) and self._t_s(now_ns) >= self._jumps[0]
+        self._jump_now = self._jump_now and not self._imu_dead_on
+        if self._jump_now:
+            self._miss = self._drop = False
+            return
+        if u[0] < spec.checksum and self._checksum_pending == 0:
+            f.corrupt_checksum += 1
+            self._checksum_pending += 1
+            c.checksum += 1
+        if u[1] < spec.counter_jump:
+            f.counter_jump += COUNTER_JUMP_SAMPLES
+            c.counter_jump += 1
+        if u[2] < spec.imu_spi_error and self._imu_spi_pending == 0 and f.spi_error >= 0:
+            f.spi_error += 1
+            self._imu_spi_pending += 1
+            c.imu_spi_error += 1
+        self._miss = bool(u[3] < spec.drdy_miss)
+        self._drop = bool(u[4] < spec.drdy_drop) and not self._miss
+
+    def imu_edge(self, t_edge_ns: int) -> int | None:
+        """The chip produced a sample with an edge at ``t_edge_ns``: the line's faults for
+        it set; the timestamp to deliver instead, if any."""
+        c, f = self.counts, self.world.imu_drdy.faults
+        if self._jump_now:
+            self._jumps.pop(0)
+            c.time_jump += 1
+            return t_edge_ns - TIME_JUMP_NS
+        if self._miss:
+            f.missing += 1
+            c.drdy_miss += 1
+        elif self._drop:
+            f.dropped += 1
+            c.drdy_drop += 1
+        return None
+
+    def mag_measurement(self, now_ns: int) -> None:
+        """A magnetometer measurement completed: episodes, its draw."""
+        self.episodes(now_ns)
+        spec, f = self.spec, self.world.rm3100.faults
+        u = self._mag_rng.random()
+        if u < spec.mag_spi_error and self._mag_spi_pending == 0 and f.spi_error >= 0:
+            n = int(spec.mag_spi_burst)
+            f.spi_error += n
+            self._mag_spi_pending += n
+            self.counts.mag_spi_error += 1
+
+    def imu_transfer(self, model: Adis16470Model, tx: bytes) -> bytes:
+        """A transfer to the ADIS16470, watched: start at the first burst; count what the
+        injected faults did to it."""
+        burst = len(tx) >= 2 and tx[0] == _ADIS_BURST_CMD and tx[1] == 0
+        if burst and not self.started:
+            self.start(self.world.clock.now_ns())
+        c, f = self.counts, model.faults
+        corrupt_before = f.corrupt_checksum
+        dead = self._imu_dead_on and f.dead is not None
+        try:
+            rx = model.transfer(tx)
+        except OSError:
+            if self._imu_spi_pending > 0:
+                self._imu_spi_pending -= 1
+                c.imu_spi_failed += 1
+                c.imu_spi_failed_burst += burst
+            raise
+        if burst:
+            if dead:
+                c.imu_dead_bursts += 1
+            elif f.corrupt_checksum < corrupt_before and self._checksum_pending > 0:
+                self._checksum_pending -= 1
+                c.checksum_read += 1
+        return rx
+
+    def mag_transfer(self, model: Rm3100Model, tx: bytes) -> bytes:
+        try:
+            return model.transfer(tx)
+        except OSError:
+            if self._mag_spi_pending > 0:
+                c = self.counts
+                self._mag_spi_pending -= 1
+                c.mag_spi_failed += 1
+                c.mag_spi_failed_data += bool(tx) and tx[0] in _RM_DATA_READS
+            raise
+
+    def log_due(self, now_ns: int) -> str | None:
+        """The counts as a log line, once every _INJECT_LOG_S (real time)."""
+        if not self.started or now_ns < self._next_log_ns:
+            return None
+        self._next_log_ns = now_ns + round(_INJECT_LOG_S * NS_PER_S)
+        return f"simulated faults injected by {now_ns} ns: {self.counts}"
+
+
+class _InjectedBus:
+    """A chip model's SpiBus with the injector watching (behind the world's lock in real
+    time)."""
+
+    def __init__(
+        self,
+        model: Adis16470Model | Rm3100Model,
+        transfer: Callable[[bytes], bytes],
+        lock: threading.RLock | None,
+    ) -> None:
+        self.model = model
+        self._transfer = transfer
+        self._lock = lock
+
+    def transfer(self, tx: bytes) -> bytes:
+        if self._lock is None:
+            return self._transfer(tx)
+        with self._lock:
+            return self._transfer(tx)
+
+
 class World:
     """A scenario's truth driving the emulated chips on a simulated or real-time clock.
 
@@ -460,6 +774,8 @@ class World:
     true instant plus a latency of ``edge_latency_ns`` with ``edge_jitter_ns`` rms jitter
     (never negative). ``latitude_rad`` adds the Earth's rotation to the gyro input.
     ``history`` bounds the records of event times (``imu_edge_ns``, ``mag_measurement_ns``).
+    ``inject`` has the world inject faults itself (see the module's notes; counts in
+    :attr:`injected`).
     Error models default to the data-sheet figures with a representative hard and soft
     iron (``Rm3100ErrorParams()``); pass ``*.ideal()`` for error-free sensors.
     """
@@ -487,6 +803,7 @@ class World:
         latitude_rad: float | None = None,
         start_ns: int = DEFAULT_START_NS,
         history: int = 100_000,
+        inject: InjectionSpec | None = None,
     ) -> None:
         if isinstance(scenario, Trajectory):
             self.trajectory = scenario
@@ -559,6 +876,7 @@ class World:
             else None
         )
         self.clock.bind(self.advance_to)
+        self._injector = _Injector(self, inject) if inject else None
 
         period_ns = NS_PER_S / internal_hz
         phase_ns = int(np.random.default_rng(seeds[6]).uniform(0.0, period_ns))
@@ -597,13 +915,31 @@ class World:
             None if self.mag_drdy is None else self.mag_drdy.faults,
         )
 
-    def imu_bus(self) -> Adis16470Model | _LockedBus:
-        """The ADIS16470's SpiBus: the model itself, behind the world's lock in real time."""
-        return _LockedBus(self.adis, self._lock) if self.realtime else self.adis
+    def imu_bus(self) -> Adis16470Model | _LockedBus | _InjectedBus:
+        """The ADIS16470's SpiBus: the model itself, behind the world's lock in real time
+        (and watched by the injector when injecting)."""
+        inj, adis = self._injector, self.adis
+        lock = self._lock if self.realtime else None
+        if inj is not None:
+            return _InjectedBus(adis, lambda tx: inj.imu_transfer(adis, tx), lock)
+        return _LockedBus(adis, self._lock) if self.realtime else adis
 
-    def mag_bus(self) -> Rm3100Model | _LockedBus:
-        """The RM3100's SpiBus: the model itself, behind the world's lock in real time."""
-        return _LockedBus(self.rm3100, self._lock) if self.realtime else self.rm3100
+    def mag_bus(self) -> Rm3100Model | _LockedBus | _InjectedBus:
+        """The RM3100's SpiBus: the model itself, behind the world's lock in real time
+        (and watched by the injector when injecting)."""
+        inj, rm = self._injector, self.rm3100
+        lock = self._lock if self.realtime else None
+        if inj is not None:
+            return _InjectedBus(rm, lambda tx: inj.mag_transfer(rm, tx), lock)
+        return _LockedBus(rm, self._lock) if self.realtime else rm
+
+    @property
+    def injected(self) -> Injected:
+        """A copy of the injection's counts (all zero without ``inject``)."""
+        if self._injector is None:
+            return Injected()
+        with self._lock:
+            return dataclasses.replace(self._injector.counts)
 
     @property
     def imu_output_rate_hz(self) -> float:
@@ -785,12 +1121,16 @@ class World:
         adis.omega_s_rad_s = omega
         adis.f_s_m_s2 = f
         self.imu_outputs += 1
+        inj = self._injector
+        if inj is not None and inj.started:
+            inj.before_imu_tick(t_edge)
         if adis.tick():
             # Timestamps must increase even when jitter exceeds a 2 kHz period's margin.
             t_edge = max(t_edge, self._last_imu_edge_ns + 1)
             self._last_imu_edge_ns = t_edge
-            self.imu_edge_ns.append(t_edge)
-            self.imu_drdy.raise_edge(t_edge)
+            stamp = inj.imu_edge(t_edge) if inj is not None and inj.started else None
+            self.imu_edge_ns.append(t_edge if stamp is None else stamp)
+            self.imu_drdy.raise_edge(t_edge, stamp_ns=stamp)
         else:
             self.imu_busy_skips += 1
         self._imu_j += adis.dec_rate + 1
@@ -816,6 +1156,9 @@ class World:
         self.mag_completions += 1
         self.mag_measurement_ns.append(self._mag_prepared_mid_ns)
         self._mag_prepared_for = None
+        inj = self._injector
+        if inj is not None and inj.started:
+            inj.mag_measurement(t_ns)
         line = self.mag_drdy
         if line is not None and not was_high:
             t_edge = max(self._edge_time(t_ns), self._last_mag_edge_ns + 1)
@@ -838,6 +1181,10 @@ class World:
                     self._stop.wait(min(delay_s, _RT_RECHECK_S))
                     continue
                 with self._lock:
-                    self._perform_due(time.monotonic_ns())
+                    now = time.monotonic_ns()
+                    self._perform_due(now)
+                    line = None if self._injector is None else self._injector.log_due(now)
+                if line is not None:
+                    log.info("%s", line)
         except BaseException as e:  # surfaced by stop(); the lines then simply go quiet
             self._thread_error = e
