@@ -294,6 +294,8 @@ def cmd_run(args: argparse.Namespace) -> int:
         raise CliError(f"--duration must be positive, got {args.duration:g}")
     if args.sim and args.sim not in SCENARIO_NAMES:
         raise CliError(f"unknown scenario {args.sim!r}; choose one of {', '.join(SCENARIO_NAMES)}")
+    if args.inject is not None and args.sim is None:
+        raise CliError("--inject needs --sim: faults are injected by the simulated world")
     logging.basicConfig(
         level=logging.INFO, format="sinsd: %(levelname)s: %(message)s", stream=sys.stderr
     )
@@ -302,6 +304,7 @@ def cmd_run(args: argparse.Namespace) -> int:
         sim=args.sim is not None,
         scenario=args.sim or None,
         duration_s=args.duration,
+        inject=args.inject,
     )
 
 
@@ -595,6 +598,13 @@ def build_parser() -> argparse.ArgumentParser:
         "(default: [sim] scenario, chair)",
     )
     run.add_argument("--duration", type=float, metavar="S", help="stop after S seconds")
+    run.add_argument(
+        "--inject",
+        metavar="SPEC",
+        help="with --sim: faults the simulated world injects, comma-separated name=value, "
+        "e.g. checksum=0.01,drdy_miss=0.001,mag_spi_error=0.002,imu_dead=30+2 (sets [sim] "
+        "inject; see systemd/sinsd.toml for every name)",
+    )
     run.set_defaults(func=cmd_run)
 
     def client_options(sp: argparse.ArgumentParser) -> None:

@@ -31,16 +31,20 @@ def run(
     scenario: str | None = None,
     duration_s: float | None = None,
     environ: Mapping[str, str] | None = None,
+    inject: str | None = None,
 ) -> int:
     """Run the daemon; the process exit status (0 after SIGTERM/SIGINT or ``duration_s``).
 
-    ``sim`` runs on the simulated world, ``scenario`` (default ``[sim] scenario``).
+    ``sim`` runs on the simulated world, ``scenario`` (default ``[sim] scenario``);
+    ``inject`` is a fault-injection spec for it (default ``[sim] inject``).
     """
     faulthandler.enable()  # the watchdog's SIGABRT then prints every thread's stack
     notifier = SdNotifier(environ)
     daemon: Daemon | None = None
     try:
-        daemon = Daemon(config_path, notifier, sim=sim, scenario=scenario, environ=environ)
+        daemon = Daemon(
+            config_path, notifier, sim=sim, scenario=scenario, inject=inject, environ=environ
+        )
         daemon.start()
         return asyncio.run(daemon.main(duration_s))
     except ConfigError as exc:

@@ -75,6 +75,7 @@ class Daemon:
         *,
         sim: bool = False,
         scenario: str | None = None,
+        inject: str | None = None,
         environ: Mapping[str, str] | None = None,
     ) -> None:
         self.notifier = notifier
@@ -82,6 +83,15 @@ class Daemon:
         cfg = self.settings.cfg
         if sim and scenario is not None:
             cfg = dataclasses.replace(cfg, sim=dataclasses.replace(cfg.sim, scenario=scenario))
+            self.settings.cfg = cfg
+        if sim and inject is not None:  # `sinsd run --sim --inject SPEC` sets [sim] inject
+            from sinsd.config import InjectSpec
+
+            try:
+                spec = InjectSpec.parse(inject)
+            except ValueError as exc:
+                raise ConfigError(f"--inject: sim.inject: {exc}") from None
+            cfg = dataclasses.replace(cfg, sim=dataclasses.replace(cfg.sim, inject=spec))
             self.settings.cfg = cfg
         self.sim = sim
         try:
