@@ -50,23 +50,40 @@ def cmd_replay(args: argparse.Namespace) -> int:
     from sinsd import config
     from sinsd.nav.navigator import Navigator
     from sinsd.pipeline import Pipeline
-    from sinsd.recording import PoseCsvWriter, read_sensor_samples
+    from sinsd.recording import PoseCsvWriter, RecordingError, read_sensor_samples
 
     cfg = config.load(args.config)
     if args.calibration:
         cfg = config.override(cfg, "magnetometer.calibration", args.calibration, Path.cwd())
     nav = Navigator(cfg.navigation)
     truth = _load_truth(args.truth) if args.truth else None
-    out, close = _open_out(args.out)
+    # Poses go to a file beside --out, renamed over it only when the whole input was
+    # read: a bad input never destroys an earlier pose file (the partial one is kept).
+    dest = None if args.out is None or args.out == "-" else Path(args.out)
+    if dest is not None and dest.exists() and not dest.is_file():
+        dest = None  # a device or FIFO (/dev/stdout): written in place
+    partial = None if dest is None else dest.with_name(dest.name + ".partial")
+    out, close = _open_out(args.out if partial is None else str(partial))
     t0 = time.perf_counter()
+    sink = _ReplaySink(PoseCsvWriter(out), keep=truth is not None)
+    pipeline = Pipeline(nav, sink)
     try:
-        sink = _ReplaySink(PoseCsvWriter(out), keep=truth is not None)
-        pipeline = Pipeline(nav, sink)
         pipeline.feed(read_sensor_samples(args.input))
+    except RecordingError as exc:
+        if partial is None:
+            raise
+        if sink.n == 0:
+            partial.unlink(missing_ok=True)
+            raise
+        raise CliError(f"{exc} (the {sink.n} poses before it are in {partial})") from None
     finally:
         if close:
             out.close()
+    if partial is not None and dest is not None:
+        partial.replace(dest)
     c, pc = nav.counters, pipeline.counters
+    if pc.imu_in == 0:
+        raise CliError(f"{args.input}: no IMU samples (magnetometer rows only): nothing to replay")
     elapsed = time.perf_counter() - t0
     gaps = "".join(
         f"\nreplay: time gap of {g.length_s:.3f} s before t = {g.t_ns / 1e9:.3f} s"

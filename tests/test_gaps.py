@@ -122,3 +122,49 @@ def test_replay_reports_each_gap_and_strict_fails_on_it(tmp_path, capsys):
     assert "time gap of 0.755 s before t = " in err
     assert cli.main(["replay", str(path), "--out", str(out), "--strict"]) == 2
     assert "--strict: 1 time gaps (longest 0.755 s)" in capsys.readouterr().err
+
+
+def test_replay_of_a_bad_input_keeps_the_earlier_pose_file(tmp_path, capsys):
+    from sinsd import cli
+
+    good = tmp_path / "poses.csv"
+    good.write_text("an earlier run\n", encoding="utf-8")
+    bad = tmp_path / "bad.csv"
+    bad.write_text(
+        "t_s,gyr_x_rad_s,gyr_y_rad_s,gyr_z_rad_s,acc_x_m_s2,acc_y_m_s2,acc_z_m_s2,"
+        "mag_x_uT,mag_y_uT,mag_z_uT\n1.0,0,0,0,0,0,9.8,,,\n1.01,0,0,x,0,0,9.8,,,\n",
+        encoding="ascii",
+    )
+    assert cli.main(["replay", str(bad), "--out", str(good)]) == 2
+    assert good.read_text(encoding="utf-8") == "an earlier run\n"
+    assert "(the 1 poses before it are in" in capsys.readouterr().err
+    assert (tmp_path / "poses.csv.partial").read_text(encoding="utf-8").count("\n") == 2
+
+
+def test_replay_of_magnetometer_rows_only_is_an_error(tmp_path, capsys):
+    from sinsd import cli
+
+    mag_only = tmp_path / "mag.csv"
+    mag_only.write_text(
+        "t_s,gyr_x_rad_s,gyr_y_rad_s,gyr_z_rad_s,acc_x_m_s2,acc_y_m_s2,acc_z_m_s2,"
+        "mag_x_uT,mag_y_uT,mag_z_uT\n1.0,,,,,,,20,0,-40\n1.1,,,,,,,20,0,-40\n",
+        encoding="ascii",
+    )
+    assert cli.main(["replay", str(mag_only), "--out", str(tmp_path / "p.csv")]) == 2
+    assert "no IMU samples" in capsys.readouterr().err
+
+
+def test_a_binary_calibration_file_is_a_clear_error(tmp_path, capsys):
+    from sinsd import cli
+
+    cal = tmp_path / "magcal.toml"
+    cal.write_bytes(b"\x89PNG\r\n\x1a\n\x00\xff\xfe")
+    csv = tmp_path / "s.csv"
+    csv.write_text(
+        "t_s,gyr_x_rad_s,gyr_y_rad_s,gyr_z_rad_s,acc_x_m_s2,acc_y_m_s2,acc_z_m_s2,"
+        "mag_x_uT,mag_y_uT,mag_z_uT\n1.0,0,0,0,0,0,9.8,,,\n",
+        encoding="ascii",
+    )
+    assert cli.main(["replay", str(csv), "--calibration", str(cal)]) == 2
+    err = capsys.readouterr().err
+    assert "not a text file" in err and "Traceback" not in err
