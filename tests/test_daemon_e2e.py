@@ -119,7 +119,7 @@ def test_status_reports_no_missed_samples(daemon, poses):
     assert imu.missed == imu.lost_edges == imu.corrupt == imu.bus_errors == 0
     assert imu.duplicate == imu.out_of_order == 0
     assert imu.samples >= IMU_RATE_HZ * 10
-    assert st.aligned is True and st.state == "running"
+    assert st.aligned is True and st.state == "running", st.reasons
     # A query's rates are over the time since the last periodic report, which may be short
     # (the published status, below, is over a whole period).
     assert st.rates_hz.imu == pytest.approx(IMU_RATE_HZ, rel=0.3)
@@ -160,7 +160,7 @@ def test_published_status_decodes_as_the_typed_tree(daemon, poses):
     finally:
         session.close()
     st = Status.from_json(got[0])
-    assert st.prefix == daemon["prefix"] and st.state == "running"
+    assert st.prefix == daemon["prefix"] and st.state == "running", st.reasons
     # Over a whole status period: the chips' rates on their own clocks (±0.5 % for the
     # IMU, ±2 % for the magnetometer, whose TMRC 0x94 interval is 7.0 ms on the model).
     assert st.rates_hz.imu == pytest.approx(IMU_RATE_HZ, rel=0.03)
