@@ -18,7 +18,18 @@ data sheet Rev. A Table 1 (§1.8) and the RM3100 manual r03 Table 3-1 (§2.5).
   falls off like white noise, as any stationary model must.
 - ``b_turn_on``: constant for one power-up, drawn per axis from N(0, σ²).
 
-Scale-factor, misalignment and g-sensitivity errors are not modelled.
+Opt-in (zero by default, and then the output is exactly the model above): scale
+factor, axis misalignment and the gyro's g-sensitivity, applied to the true input::
+
+    ω_meas = (I + diag(s_g) + M_g) ω_true + G f_true + b + white
+    f_meas = (I + diag(s_a) + M_a) f_true + b + white
+
+with ``s`` the per-axis scale-factor errors (ppm), ``M`` the cross-axis sensitivities
+(off-diagonal: ``sin`` of the angle by which sensing axis i leans toward axis j) and
+``G`` the linear-g effect (°/s per g of specific force). DS-A gives ±0.25 % and ±0.1°
+for the gyro and 0.015 °/s/g; it gives no sensitivity or misalignment figure for the
+accelerometer, so the same parameters exist for it without a default figure. These
+terms are not part of the biases :class:`ImuErrorBlock` reports.
 
 **RM3100** (:class:`Rm3100Errors`), in the magnetometer's own axes::
 
@@ -66,6 +77,8 @@ ADIS16470_ACCEL_LIMIT_LSB: Final = 32000
 RM3100_NOISE_NT_BY_CYCLE_COUNT: Final[dict[int, float]] = {50: 30.0, 100: 20.0, 200: 15.0}
 """RM3100 noise (nT rms per sample) at the cycle counts the manual tabulates (r03 Table 3-1)."""
 
+_ZERO33: Final = ((0.0, 0.0, 0.0), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
+
 _MU0_OVER_4PI: Final = 1e-7  # T·m/A
 _DIPOLE_MIN_DISTANCE_M: Final = 0.01
 
@@ -75,6 +88,15 @@ def _vec3(name: str, value: ArrayLike) -> np.ndarray:
     if v.shape != (3,) or not np.all(np.isfinite(v)):
         raise ValueError(f"{name} must be a finite 3-vector, got {value!r}")
     return v
+
+
+def _sensitivity_matrix(scale_ppm: ArrayLike, misalignment_deg: ArrayLike) -> np.ndarray | None:
+    """I + diag(scale·1e-6) + sin(misalignment), or None when both are zero."""
+    s = np.asarray(scale_ppm, dtype=np.float64)
+    m = np.asarray(misalignment_deg, dtype=np.float64)
+    if not (np.any(s) or np.any(m)):
+        return None
+    return np.eye(3) + np.diag(s * 1e-6) + np.sin(m * DEG)
 
 
 def _block(name: str, value: ArrayLike) -> np.ndarray:
@@ -106,6 +128,19 @@ class Adis16470ErrorParams:
     """1σ per axis; DS-A's "bias error over temperature", ±4 mg, taken as 1σ."""
     bias_time_constants_s: tuple[float, ...] = (10.0, 100.0, 1000.0, 10000.0)
     """Gauss–Markov bank approximating the flicker floor (one decade apart)."""
+    gyro_scale_factor_ppm: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    """Per-axis sensitivity error, ppm: axis i reads (1 + s_i·1e-6) × its true rate
+    (DS-A: ±0.25 % over temperature). Opt-in, 0 by default."""
+    gyro_misalignment_deg: tuple[tuple[float, float, float], ...] = _ZERO33
+    """Entry (i, j), i ≠ j: the angle, deg, by which gyro axis i leans toward axis j, so
+    it also senses sin(angle) of the rate about j (DS-A: ±0.1°); diagonal 0. Opt-in."""
+    gyro_g_sensitivity_deg_s_per_g: tuple[tuple[float, float, float], ...] = _ZERO33
+    """Linear-g effect G, °/s per g: gyro axis i reads Σ_j G_ij f_j / g0 more (DS-A:
+    0.015 °/s/g). Opt-in."""
+    accel_scale_factor_ppm: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    """Per-axis accelerometer sensitivity error, ppm. Opt-in."""
+    accel_misalignment_deg: tuple[tuple[float, float, float], ...] = _ZERO33
+    """Accelerometer cross-axis angles, deg, as ``gyro_misalignment_deg``. Opt-in."""
 
     def __post_init__(self) -> None:
         for name in (
@@ -128,6 +163,22 @@ class Adis16470ErrorParams:
             raise ValueError(
                 f"Adis16470ErrorParams.bias_time_constants_s must increase strictly: {tcs!r}"
             )
+        for name in ("gyro_scale_factor_ppm", "accel_scale_factor_ppm"):
+            _vec3(f"Adis16470ErrorParams.{name}", getattr(self, name))
+        for name in (
+            "gyro_misalignment_deg",
+            "accel_misalignment_deg",
+            "gyro_g_sensitivity_deg_s_per_g",
+        ):
+            m = np.asarray(getattr(self, name), dtype=np.float64)
+            if m.shape != (3, 3) or not np.all(np.isfinite(m)):
+                raise ValueError(f"Adis16470ErrorParams.{name} must be a finite 3×3 matrix: {m}")
+            if name.endswith("misalignment_deg") and (
+                np.any(np.diag(m) != 0.0) or np.any(np.abs(m) >= 90.0)
+            ):
+                raise ValueError(
+                    f"Adis16470ErrorParams.{name} needs a zero diagonal and angles below 90°: {m}"
+                )
 
     @classmethod
     def ideal(cls) -> Adis16470ErrorParams:
@@ -166,6 +217,19 @@ class Adis16470ErrorParams:
     @property
     def accel_turn_on_bias_sigma_m_s2(self) -> float:
         return self.accel_turn_on_bias_sigma_mg * 1e-3 * G0_M_S2
+
+    def gyro_sensitivity_matrix(self) -> np.ndarray | None:
+        """I + diag(s) + M of the gyro, (3, 3); None when scale factor and misalignment are 0."""
+        return _sensitivity_matrix(self.gyro_scale_factor_ppm, self.gyro_misalignment_deg)
+
+    def accel_sensitivity_matrix(self) -> np.ndarray | None:
+        """I + diag(s) + M of the accelerometer; None when both are 0."""
+        return _sensitivity_matrix(self.accel_scale_factor_ppm, self.accel_misalignment_deg)
+
+    def gyro_g_sensitivity_matrix(self) -> np.ndarray | None:
+        """G in rad/s per m/s², (3, 3); None when it is 0."""
+        g = np.asarray(self.gyro_g_sensitivity_deg_s_per_g, dtype=np.float64)
+        return None if not np.any(g) else g * (DEG / G0_M_S2)
 
     def bias_component_sigma(self, floor: float) -> float:
         """Standard deviation of each Gauss–Markov process giving an Allan floor ``floor``.
@@ -243,6 +307,10 @@ class Adis16470Errors:
             [p.gyro_noise_density_rad_s_sqrt_hz] * 3 + [p.accel_noise_density_m_s2_sqrt_hz] * 3
         ) * math.sqrt(self._rate_hz)
         self._n_gm = n_gm
+        # Opt-in deterministic errors; None skips them, so the default output is unchanged.
+        self._gyro_sens = p.gyro_sensitivity_matrix()
+        self._accel_sens = p.accel_sensitivity_matrix()
+        self._g_sens = p.gyro_g_sensitivity_matrix()
         draws = self._rng.standard_normal(6)
         self._turn_on_g = draws[:3] * p.gyro_turn_on_bias_sigma_rad_s
         self._turn_on_a = draws[3:] * p.accel_turn_on_bias_sigma_m_s2
@@ -303,9 +371,16 @@ class Adis16470Errors:
         bias_a = self._turn_on_a + gm[:, k:].reshape(n, self._n_gm, 3).sum(axis=1)
         self._bias_g = bias_g[-1].copy()
         self._bias_a = bias_a[-1].copy()
+        omega_in, f_in = omega, f
+        if self._gyro_sens is not None:
+            omega_in = omega @ self._gyro_sens.T
+        if self._g_sens is not None:
+            omega_in = omega_in + f @ self._g_sens.T
+        if self._accel_sens is not None:
+            f_in = f @ self._accel_sens.T
         return ImuErrorBlock(
-            omega_b_rad_s=omega + bias_g + white[:, :3],
-            f_b_m_s2=f + bias_a + white[:, 3:],
+            omega_b_rad_s=omega_in + bias_g + white[:, :3],
+            f_b_m_s2=f_in + bias_a + white[:, 3:],
             gyro_bias_rad_s=bias_g,
             accel_bias_m_s2=bias_a,
         )
