@@ -18,6 +18,12 @@ second derivatives are continuous: position is C³ and attitude angles C².
 Attitude is yaw-pitch-roll, ``q_nb = q_z(ψ) ⊗ q_y(θ) ⊗ q_x(φ)``; its rate
 formula has no singularity, only its inverse does, so any orientation works.
 
+Beyond the named scenarios, :func:`make_planar_vehicle` builds a pushed chair or a
+wheeled robot from an explicit :class:`PlanarPlan` (minimum-jerk and trapezoidal
+moves along the heading, turns in place and while rolling, rocking, leaning, sway),
+and :func:`bring_to_rest` slows any trajectory smoothly to a standstill; the random
+scenario family (``sinsd.sim.family``) draws them.
+
 Earth rotation is not part of ``omega_b_rad_s`` (the nav frame is treated as
 inertial, as the article's navigator assumes). A gyro on the real Earth also
 measures ``C_bn ω_ie``; a world that models it adds
@@ -808,6 +814,392 @@ def make_handheld(duration_s: float, seed: int, params: HandheldParams | None = 
     return _ProfileTrajectory(
         "handheld", d, tuple(segments), (ch[0], ch[1], ch[2]), ch[3], ch[4], ch[5]
     )
+
+
+# --------------------------------------------------------------------------------------
+# Planar vehicles (pushed chairs, wheeled robots) and bringing any motion to rest
+#
+# A planar vehicle moves forward along its heading ψ at a speed u(t) >= 0 on a level
+# floor: v_n = u [cos ψ, sin ψ, 0]. The speed is a sum of rest-to-rest moves (overlapping
+# moves make an irregular push); the heading changes by turns, in place (u = 0) or while
+# rolling. Position is the integral of v_n, exact to far below a micrometre (Gauss–Legendre
+# on a fine grid, quintic Hermite between its nodes). Tilt: pitch follows the along-track
+# acceleration (rocking), roll the lateral acceleration (leaning out of a turn), both plus
+# a speed-proportional wheel vibration and an optional sway that goes on at rest too.
+
+_GL_X, _GL_W = np.polynomial.legendre.leggauss(4)
+_PLANAR_GRID_S: Final = 0.02
+"""Cell of the position integral's grid, s."""
+
+
+@dataclass(frozen=True)
+class MinJerkMove:
+    """A rest-to-rest minimum-jerk move along the heading: distance ``L·s((t − t0)/T)``.
+
+    Peak speed 1.875 L/T at mid-move, peak acceleration 5.77 L/T²; the acceleration
+    starts from zero (a gentle start), the jerk does not.
+    """
+
+    t_start_s: float
+    duration_s: float
+    length_m: float
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.t_start_s) and self.duration_s > 0.0 and self.length_m >= 0.0):
+            raise ValueError(f"MinJerkMove needs finite t_start_s, T > 0 and L >= 0: {self}")
+
+    @property
+    def t_end_s(self) -> float:
+        return self.t_start_s + self.duration_s
+
+    def speed(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(u, u', u'') at times t inside the move."""
+        T = self.duration_s
+        _, _, s1, s2, s3 = _minjerk((t - self.t_start_s) / T)
+        L = self.length_m
+        return L * s1 / T, L * s2 / (T * T), L * s3 / (T * T * T)
+
+
+@dataclass(frozen=True)
+class TrapezoidMove:
+    """A motion controller's rest-to-rest profile: trapezoidal speed with jerk-limited corners.
+
+    The acceleration blends from 0 to ``accel_m_s2`` in ``jerk_s`` (minimum jerk), holds,
+    and blends back, so the speed reaches ``speed_m_s`` after ``ramp_s``; it cruises for
+    ``cruise_s`` and comes down the same way.
+    """
+
+    t_start_s: float
+    speed_m_s: float
+    accel_m_s2: float
+    jerk_s: float
+    cruise_s: float
+
+    def __post_init__(self) -> None:
+        ok = (
+            math.isfinite(self.t_start_s)
+            and self.speed_m_s > 0.0
+            and self.accel_m_s2 > 0.0
+            and 0.0 < self.jerk_s <= self.speed_m_s / self.accel_m_s2
+            and self.cruise_s >= 0.0
+        )
+        if not ok:
+            raise ValueError(
+                f"TrapezoidMove needs speed, accel > 0, 0 < jerk_s <= speed/accel, cruise >= 0: "
+                f"{self}"
+            )
+
+    @property
+    def ramp_s(self) -> float:
+        return self.speed_m_s / self.accel_m_s2 + self.jerk_s
+
+    @property
+    def duration_s(self) -> float:
+        return 2.0 * self.ramp_s + self.cruise_s
+
+    @property
+    def t_end_s(self) -> float:
+        return self.t_start_s + self.duration_s
+
+    def _profile(self) -> _RateProfile:
+        t0, r, j, a = self.t_start_s, self.ramp_s, self.jerk_s, self.accel_m_s2
+        t2 = t0 + r + self.cruise_s
+        knots = [t0, t0 + j, t0 + r - j, t0 + r, t2, t2 + j, t2 + r - j, t2 + r]
+        accel = [0.0, a, a, 0.0, 0.0, -a, -a, 0.0]
+        # Equal knots (no hold, no cruise) carry the same rate: merge them.
+        kt, ka = [knots[0]], [accel[0]]
+        for tk, ak in zip(knots[1:], accel[1:], strict=True):
+            if tk > kt[-1]:
+                kt.append(tk)
+                ka.append(ak)
+        return _RateProfile(kt, ka)
+
+    def speed(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(u, u', u'') at times t inside the move."""
+        u, u1, u2, _, _ = self._profile().derivatives(t)
+        return u, u1, u2
+
+
+PlanarMove = MinJerkMove | TrapezoidMove
+
+
+@dataclass(frozen=True)
+class Turn:
+    """A heading change of ``angle_rad`` over ``duration_s`` from ``t_start_s``.
+
+    The yaw rate blends up by minimum jerk, holds for the share ``plateau`` of the turn
+    (0: a bell-shaped rate; towards 1: a steady arc) and blends back down.
+    """
+
+    t_start_s: float
+    duration_s: float
+    angle_rad: float
+    plateau: float = 0.0
+
+    def __post_init__(self) -> None:
+        ok = (
+            math.isfinite(self.t_start_s)
+            and self.duration_s > 0.0
+            and math.isfinite(self.angle_rad)
+            and 0.0 <= self.plateau < 1.0
+        )
+        if not ok:
+            raise ValueError(f"Turn needs finite times, duration > 0, 0 <= plateau < 1: {self}")
+
+    @property
+    def t_end_s(self) -> float:
+        return self.t_start_s + self.duration_s
+
+    def knots(self) -> tuple[list[float], list[float]]:
+        """Yaw-rate knots (times, rates) of this turn."""
+        t0, T = self.t_start_s, self.duration_s
+        if self.plateau == 0.0:
+            return [t0, t0 + 0.5 * T, t0 + T], [0.0, 2.0 * self.angle_rad / T, 0.0]
+        b = 0.5 * (1.0 - self.plateau) * T
+        r = self.angle_rad / (T - b)
+        return [t0, t0 + b, t0 + T - b, t0 + T], [0.0, r, r, 0.0]
+
+
+@dataclass(frozen=True)
+class PlanarPlan:
+    """Everything that makes a planar vehicle's motion; angles in rad, in time order."""
+
+    heading_rad: float
+    """Initial heading (ENU: 0 is east, counter-clockwise)."""
+    moves: tuple[PlanarMove, ...]
+    turns: tuple[Turn, ...] = ()
+    """Must not overlap one another."""
+    pitch_per_accel_rad_s2_m: float = 0.0
+    """Pitch per m/s² of along-track acceleration (nose up while speeding up)."""
+    rock_window_s: float = 0.0
+    """The pitch follows the acceleration averaged over this window, ``(u(t) − u(t − w))/w``
+    (a suspension's lag; it keeps the pitch rate continuous where the jerk jumps, as at
+    the start of a minimum-jerk move); 0: the acceleration itself."""
+    roll_per_lateral_accel_rad_s2_m: float = 0.0
+    """Roll per m/s² of lateral acceleration (leaning out of the turn)."""
+    vibration_rad_s_m: float = 0.0
+    """Roll and pitch vibration amplitude per m/s of speed (the wheels on the floor)."""
+    vibration_hz: tuple[float, float] = (10.0, 10.0)
+    """Pitch, roll vibration frequencies."""
+    vibration_phase_rad: tuple[float, float] = (0.0, 0.0)
+    sway_rad: tuple[float, float] = (0.0, 0.0)
+    """Pitch, roll amplitude of a sway that goes on at all times, at rest too."""
+    sway_hz: tuple[float, float] = (1.0, 1.0)
+    sway_phase_rad: tuple[float, float] = (0.0, 0.0)
+
+
+class PlanarVehicleTrajectory(Trajectory):
+    """A vehicle on a level floor moving along its heading (see :class:`PlanarPlan`).
+
+    Segments: ``move`` while the speed is non-zero (turns included), ``turn`` for turns in
+    place, ``rest`` otherwise (a sway does not make a rest a motion). Every move and turn
+    lies in [0, duration_s], so the vehicle is at rest (sway aside) before and after.
+    """
+
+    def __init__(self, name: str, duration_s: float, plan: PlanarPlan) -> None:
+        d = _check_duration(duration_s)
+        for m in (*plan.moves, *plan.turns):
+            if m.t_start_s < 0.0 or m.t_end_s > d:
+                raise ValueError(f"{name}: {m} is not inside [0, {d}] s")
+        turns = sorted(plan.turns, key=lambda x: x.t_start_s)
+        for a, b in itertools.pairwise(turns):
+            if b.t_start_s < a.t_end_s:
+                raise ValueError(f"{name}: turns overlap: {a} and {b}")
+        kt, kr = [0.0], [0.0]
+        for turn in turns:
+            tt, rr = turn.knots()
+            for tk, rk in zip(tt, rr, strict=True):
+                if tk > kt[-1]:
+                    kt.append(tk)
+                    kr.append(rk)
+        self.plan = plan
+        self._moves = tuple(plan.moves)
+        self._yaw = _RateProfile(kt, kr, x0=plan.heading_rad)
+        super().__init__(name, d, _planar_segments(d, self._moves, turns))
+        # Position at grid nodes by Gauss–Legendre, between them by quintic Hermite
+        # interpolation of the nodes' exact position, velocity and acceleration.
+        n_cells = max(1, math.ceil(d / _PLANAR_GRID_S))
+        self._grid_h = d / n_cells
+        nodes = np.arange(n_cells + 1) * self._grid_h
+        cells = self._integrate(nodes[:-1], nodes[1:])
+        self._grid_p = np.vstack((np.zeros((1, 2)), np.cumsum(cells, axis=0)))
+        _, v, a = self._kinematics_2d(nodes)
+        self._grid_v = v
+        self._grid_a = a
+
+    def _speed(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        u, u1, u2 = np.zeros_like(t), np.zeros_like(t), np.zeros_like(t)
+        for m in self._moves:
+            inside = (t > m.t_start_s) & (t < m.t_end_s)
+            if np.any(inside):
+                a, b, c = m.speed(t[inside])
+                u[inside] += a
+                u1[inside] += b
+                u2[inside] += c
+        return u, u1, u2
+
+    def _velocity_2d(self, t: np.ndarray) -> np.ndarray:
+        u = self._speed(t)[0]
+        psi = self._yaw.derivatives(t)[0]
+        return np.column_stack((u * np.cos(psi), u * np.sin(psi)))
+
+    def _kinematics_2d(self, t: np.ndarray) -> tuple[np.ndarray, ...]:
+        """(speed terms, horizontal velocity, horizontal acceleration) at times t."""
+        u, u1, u2 = self._speed(t)
+        psi, psi1, psi2, _, _ = self._yaw.derivatives(t)
+        c, s = np.cos(psi), np.sin(psi)
+        v = np.column_stack((u * c, u * s))
+        a = np.column_stack((u1 * c - u * psi1 * s, u1 * s + u * psi1 * c))
+        return (u, u1, u2, psi, psi1, psi2), v, a
+
+    def _integrate(self, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+        """∫_a^b v_n dt (horizontal), (N, 2), by 4-point Gauss–Legendre per interval."""
+        half = 0.5 * (b - a)
+        mid = 0.5 * (b + a)
+        t = (mid[:, None] + half[:, None] * _GL_X).reshape(-1)
+        v = self._velocity_2d(t).reshape(a.shape[0], _GL_X.size, 2)
+        return half[:, None] * np.einsum("k,nkc->nc", _GL_W, v)
+
+    def _position_2d(self, t: np.ndarray) -> np.ndarray:
+        """Quintic Hermite between the grid nodes (error far below a micrometre)."""
+        n_cells = self._grid_p.shape[0] - 1
+        h = self._grid_h
+        tc = np.clip(t, 0.0, self.duration_s)
+        k = np.clip(np.floor(tc / h).astype(np.int64), 0, n_cells - 1)
+        x = ((tc - k * h) / h)[:, None]
+        x2 = x * x
+        x3 = x2 * x
+        x4 = x3 * x
+        x5 = x4 * x
+        h0 = 1.0 - 10.0 * x3 + 15.0 * x4 - 6.0 * x5
+        h1 = x - 6.0 * x3 + 8.0 * x4 - 3.0 * x5
+        h2 = 0.5 * (x2 - 3.0 * x3 + 3.0 * x4 - x5)
+        h3 = 10.0 * x3 - 15.0 * x4 + 6.0 * x5
+        h4 = -4.0 * x3 + 7.0 * x4 - 3.0 * x5
+        h5 = 0.5 * (x3 - 2.0 * x4 + x5)
+        P, V, A = self._grid_p, self._grid_v, self._grid_a
+        return (
+            h0 * P[k]
+            + h1 * (h * V[k])
+            + h2 * (h * h * A[k])
+            + h3 * P[k + 1]
+            + h4 * (h * V[k + 1])
+            + h5 * (h * h * A[k + 1])
+        )
+
+    def _motion(self, t):
+        P = self.plan
+        (u, u1, u2, psi, psi1, psi2), v2, a2 = self._kinematics_2d(t)
+        zero = np.zeros_like(t)
+        p = np.column_stack((self._position_2d(t), zero))
+        v = np.column_stack((v2, zero))
+        a = np.column_stack((a2, zero))
+        k_rock = P.pitch_per_accel_rad_s2_m
+        if P.rock_window_s > 0.0 and k_rock:
+            w = P.rock_window_s
+            u_w, u1_w, _ = self._speed(t - w)
+            rock, rock_d = -k_rock * (u - u_w) / w, -k_rock * (u1 - u1_w) / w
+        else:
+            rock, rock_d = -k_rock * u1, -k_rock * u2
+        tilt = []
+        for axis, (lead, lead_d) in enumerate(
+            (
+                (rock, rock_d),
+                (
+                    P.roll_per_lateral_accel_rad_s2_m * u * psi1,
+                    P.roll_per_lateral_accel_rad_s2_m * (u1 * psi1 + u * psi2),
+                ),
+            )
+        ):
+            x, x1 = lead, lead_d
+            if P.vibration_rad_s_m:
+                om = 2.0 * math.pi * P.vibration_hz[axis]
+                ph = om * t + P.vibration_phase_rad[axis]
+                amp = P.vibration_rad_s_m
+                x = x + amp * u * np.sin(ph)
+                x1 = x1 + amp * (u1 * np.sin(ph) + u * om * np.cos(ph))
+            if P.sway_rad[axis]:
+                om = 2.0 * math.pi * P.sway_hz[axis]
+                ph = om * t + P.sway_phase_rad[axis]
+                x = x + P.sway_rad[axis] * np.sin(ph)
+                x1 = x1 + P.sway_rad[axis] * om * np.cos(ph)
+            tilt.append((x, x1))
+        (pitch, pitch_d), (roll, roll_d) = tilt
+        q = _quat_from_ypr(psi, pitch, roll)
+        omega = _body_rate_from_ypr(pitch, roll, psi1, pitch_d, roll_d)
+        return p, v, a, q, omega
+
+
+def _planar_segments(
+    d: float, moves: tuple[PlanarMove, ...], turns: list[Turn]
+) -> tuple[Segment, ...]:
+    edges = sorted({0.0, d, *(x for m in (*moves, *turns) for x in (m.t_start_s, m.t_end_s))})
+    out: list[Segment] = []
+    for a, b in itertools.pairwise(edges):
+        mid = 0.5 * (a + b)
+        if any(m.t_start_s < mid < m.t_end_s for m in moves):
+            kind = "move"
+        elif any(x.t_start_s < mid < x.t_end_s for x in turns):
+            kind = "turn"
+        else:
+            kind = "rest"
+        if out and out[-1].kind == kind:
+            out[-1] = Segment(kind, out[-1].t_start_s, b)
+        else:
+            out.append(Segment(kind, a, b))
+    return tuple(out)
+
+
+def make_planar_vehicle(name: str, duration_s: float, plan: PlanarPlan) -> Trajectory:
+    """A pushed chair or a wheeled robot following ``plan`` (see :class:`PlanarPlan`)."""
+    return PlanarVehicleTrajectory(name, duration_s, plan)
+
+
+class _BroughtToRest(Trajectory):
+    """``base`` on a clock that slows to a stop: base time ``s(t)``, ``s'`` 1 → 0 by minimum jerk.
+
+    p = P(s), v = V(s) s', a = A(s) s'² + V(s) s'', q = Q(s), ω = Ω(s) s'; from ``t_stop_s``
+    on the body is exactly at rest where the base had got to.
+    """
+
+    def __init__(self, base: Trajectory, t_stop_s: float, ramp_s: float, duration_s: float):
+        d = _check_duration(duration_s)
+        if not (0.0 < ramp_s <= t_stop_s <= d):
+            raise ValueError(f"bring_to_rest needs 0 < ramp_s <= t_stop_s <= duration_s: {ramp_s}")
+        self._base = base
+        t_slow = t_stop_s - ramp_s
+        self._warp = _RateProfile([t_slow, t_stop_s], [1.0, 0.0], x0=t_slow)
+        segs = [
+            Segment(s.kind, s.t_start_s, min(s.t_end_s, t_slow))
+            for s in base.segments
+            if s.t_start_s < t_slow
+        ]
+        if segs and segs[-1].kind != "rest":
+            segs[-1] = Segment(segs[-1].kind, segs[-1].t_start_s, t_stop_s)
+        else:
+            segs.append(Segment(base.segments[-1].kind, t_slow, t_stop_s))
+        if t_stop_s < d:
+            segs.append(Segment("rest", t_stop_s, d))
+        super().__init__(base.name, d, tuple(segs))
+
+    def _motion(self, t):
+        s, s1, s2, _, _ = self._warp.derivatives(t)
+        p, v, a, q, omega = self._base._motion(s)
+        k1 = s1[:, None]
+        return p, v * k1, a * (k1 * k1) + v * s2[:, None], q, omega * k1
+
+
+def bring_to_rest(
+    trajectory: Trajectory, t_stop_s: float, ramp_s: float, duration_s: float | None = None
+) -> Trajectory:
+    """``trajectory`` slowed smoothly to a standstill over ``[t_stop_s − ramp_s, t_stop_s]``.
+
+    Its clock's rate blends from 1 to 0 by minimum jerk, so rate, velocity and attitude
+    stay continuous and it then stays at rest in the pose reached (used to end a tumble
+    at rest). ``duration_s`` defaults to the trajectory's.
+    """
+    d = trajectory.duration_s if duration_s is None else duration_s
+    return _BroughtToRest(trajectory, t_stop_s, ramp_s, d)
 
 
 def make_trajectory(name: str, duration_s: float, seed: int) -> Trajectory:
