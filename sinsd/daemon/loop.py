@@ -185,11 +185,14 @@ class Daemon:
         )
 
     def close(self) -> None:
-        """Stop the magnetometer, release buses and lines, close Zenoh. Idempotent."""
+        """Stop the magnetometer, release buses and lines, close Zenoh. Idempotent; a
+        failure while closing is logged, never raised over the error that led here."""
         try:
             if self.sensors is not None:
-                self.sensors.close()
-                self.sensors = None
+                sensors, self.sensors = self.sensors, None
+                sensors.close()
+        except Exception:
+            log.exception("closing the sensors failed")
         finally:
             if self.transport is not None:
                 self.transport.close()
