@@ -1,0 +1,419 @@
+#!/usr/bin/env python3
+"""The navigator on the random scenario family: position, attitude and consistency.
+
+Each seed is drawn by ``sinsd.sim.family.draw`` (pushed chairs, wheeled robots,
+handheld motion and tumbles; IMU rates 100–2000 Hz, magnetometer rates 18–550 Hz,
+sensor errors across the ADIS16470 data sheet, magnetic disturbances, mounting
+rotations), rendered by ``render`` and fed, in the order the samples reach the
+reader, through ``Pipeline(Navigator(params), sink)``. The parameters are the
+configuration file's (``--config``; the defaults without one) with the run's
+mountings and the magnetometer's ideal calibration put in, so that calibration is not
+what is measured.
+
+Per run, from the end of the initial alignment (dead reckoning starts at zero there,
+so the truth is taken relative to its position then):
+
+* final horizontal position error as % of the horizontal path length (runs with less
+  than 1 m of path have none), and in metres; horizontal RMSE;
+* tilt RMS and heading RMS, degrees;
+* the share of samples whose horizontal error lies within 2σ of the reported
+  ``p_var_m2`` (Mahalanobis distance² ≤ 4 with the per-axis variances, floored at
+  1 mm²; 86.5 % for a consistent 2-D Gaussian) and the mean NEES of horizontal position
+  (2 if consistent);
+* whether and when the run aligned, and how much path the alignment swallowed.
+
+Summaries by vehicle kind and by IMU rate give the median and the worst run. Seeds are
+fixed: a rerun gives the same numbers. Use ``--set dev`` while developing; the report
+set is for reporting, never for tuning (see ``sinsd.sim.family``).
+
+    python tools/eval_family.py --set dev --seeds 0-19
+    python tools/eval_family.py --set report --markdown family.md --json family.json
+    python tools/eval_family.py --config chair.toml --kind chair,wheeled --seeds 0-39
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import time
+from collections.abc import Sequence
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import replace
+from functools import lru_cache
+from pathlib import Path
+
+import numpy as np
+
+from sinsd import config
+from sinsd.nav.attitude_error import attitude_errors_rad
+from sinsd.nav.navigator import Navigator, NavigatorParams
+from sinsd.pipeline import Pipeline
+from sinsd.samples import ImuSample, MagSample, NavFlags, NavSolution
+from sinsd.sim.family import DEV_SEEDS, KINDS, REPORT_SEEDS, FamilyRun, ScenarioSpec, draw, render
+
+SETS = {"dev": DEV_SEEDS, "report": REPORT_SEEDS}
+MIN_PATH_M = 1.0
+"""Runs with less horizontal path than this have no % of path."""
+VAR_FLOOR_M2 = 1e-6
+"""Position variance floor for the 2σ share and the NEES (the start, where both are 0)."""
+
+METRICS: tuple[tuple[str, str, str], ...] = (
+    # key, column title, which end is worse
+    ("final_pct", "final error, % of path", "max"),
+    ("rmse_m", "horizontal RMSE, m", "max"),
+    ("tilt_rms_deg", "tilt RMS, °", "max"),
+    ("heading_rms_deg", "heading RMS, °", "max"),
+    ("within_2sigma_pct", "within 2σ, %", "min"),
+    ("nees_mean", "NEES (mean, 2 if consistent)", "max"),
+)
+
+
+# --- one run ------------------------------------------------------------------------------
+
+
+class _Collect:
+    """Keeps the solution of every IMU sample in preallocated arrays."""
+
+    def __init__(self, n: int) -> None:
+        self.k = 0
+        self.t_ns = np.zeros(n, dtype=np.int64)
+        self.q = np.zeros((n, 4))
+        self.p = np.zeros((n, 3))
+        self.p_var = np.zeros((n, 3))
+        self.flags = np.zeros(n, dtype=np.int64)
+
+    def imu(self, s: ImuSample) -> None:
+        pass
+
+    def mag(self, s: MagSample) -> None:
+        pass
+
+    def solution(self, sol: NavSolution, s: ImuSample) -> None:
+        k = self.k
+        self.t_ns[k] = sol.t_ns
+        self.q[k] = sol.q_nb
+        self.p[k] = sol.p_n_m
+        self.p_var[k] = sol.p_var_m2
+        self.flags[k] = int(sol.flags)
+        self.k = k + 1
+
+
+@lru_cache(maxsize=4)
+def _base_params(config_path: str | None) -> NavigatorParams:
+    params = config.load(config_path).navigation
+    if params.frame != "enu":
+        raise SystemExit(
+            f"{config_path}: [navigation] frame = {params.frame!r}; the family's truth is ENU "
+            "(north = magnetic north), so evaluate with frame = 'enu'"
+        )
+    return params
+
+
+def run_params(base: NavigatorParams, spec: ScenarioSpec) -> NavigatorParams:
+    """``base`` with the run's mountings and the magnetometer's ideal calibration."""
+    soft, hard = spec.mag_errors.ideal_calibration()
+    return replace(
+        base,
+        C_bs_imu=np.array(spec.C_bs_imu, dtype=float),
+        C_bs_mag=np.array(spec.C_bs_mag, dtype=float),
+        mag_hard_iron_uT=hard,
+        mag_soft_iron=soft,
+    )
+
+
+def navigate(run: FamilyRun, params: NavigatorParams) -> _Collect:
+    sink = _Collect(len(run.imu))
+    pipeline = Pipeline(Navigator(params), sink, imu_period_s=1.0 / run.spec.imu_rate_hz)
+    pipeline.feed(run.samples())
+    if sink.k != len(run.imu):
+        raise RuntimeError(f"seed {run.spec.seed}: {len(run.imu) - sink.k} IMU samples dropped")
+    return sink
+
+
+def _rms_deg(x: np.ndarray) -> float:
+    return math.degrees(float(np.sqrt(np.mean(x * x))))
+
+
+def metrics(run: FamilyRun, out: _Collect) -> dict[str, object]:
+    """The per-run numbers (see the module docstring); NaN where undefined."""
+    spec = run.spec
+    rec: dict[str, object] = {
+        "seed": spec.seed,
+        "kind": spec.kind,
+        "imu_rate_hz": spec.imu_rate_hz,
+        "mag_rate_hz": round(spec.mag_rate_hz, 1),
+        "duration_s": spec.duration_s,
+        "initial_rest_s": spec.initial_rest_s,
+        "features": list(spec.features),
+    }
+    aligned = (out.flags & int(NavFlags.ALIGNED)) > 0
+    rec["aligned"] = bool(aligned.any())
+    nan = math.nan
+    if not aligned.any():
+        rec |= {k: nan for k, _, _ in METRICS}
+        rec |= {"final_m": nan, "path_m": nan, "path_in_alignment_m": nan, "align_end_s": nan}
+        return rec
+    k0 = int(np.argmax(aligned))
+    rel = run.p_n_m[:, :2] - run.p_n_m[k0, :2]
+    e = out.p[k0:, :2] - rel[k0:]
+    e2 = np.sum(e * e, axis=1)
+    path = float(np.sum(np.linalg.norm(np.diff(rel[k0:], axis=0), axis=1)))
+    before = float(np.sum(np.linalg.norm(np.diff(rel[: k0 + 1], axis=0), axis=1)))
+    final = float(np.sqrt(e2[-1]))
+    var = np.maximum(out.p_var[k0:, :2], VAR_FLOOR_M2)
+    d2 = np.sum(e * e / var, axis=1)
+    att = attitude_errors_rad(out.q[k0:], run.q_nb[k0:])
+    rec |= {
+        "final_pct": 100.0 * final / path if path >= MIN_PATH_M else nan,
+        "final_m": final,
+        "path_m": path,
+        "rmse_m": float(np.sqrt(np.mean(e2))),
+        "tilt_rms_deg": _rms_deg(att.inclination_rad),
+        "heading_rms_deg": _rms_deg(att.heading_rad),
+        "within_2sigma_pct": 100.0 * float(np.mean(d2 <= 4.0)),
+        "nees_mean": float(np.mean(d2)),
+        "align_end_s": float(run.t_s[k0]),
+        "path_in_alignment_m": before,
+    }
+    return rec
+
+
+def evaluate_seed(seed: int, config_path: str | None) -> dict[str, object]:
+    """Draw, render and navigate one seed; its metrics and the time it took."""
+    t0, c0 = time.perf_counter(), time.process_time()
+    spec = draw(seed)
+    run = render(spec)
+    t1 = time.perf_counter()
+    out = navigate(run, run_params(_base_params(config_path), spec))
+    rec = metrics(run, out)
+    rec["render_s"] = t1 - t0
+    rec["navigate_s"] = time.perf_counter() - t1
+    rec["cpu_s"] = time.process_time() - c0
+    return rec
+
+
+def _json_safe(x: object) -> object:
+    """NaN and infinities as null (strict JSON)."""
+    if isinstance(x, float):
+        return x if math.isfinite(x) else None
+    if isinstance(x, dict):
+        return {k: _json_safe(v) for k, v in x.items()}
+    if isinstance(x, list | tuple):
+        return [_json_safe(v) for v in x]
+    return x
+
+
+# --- summaries and tables -----------------------------------------------------------------
+
+
+def _finite(values: list[object]) -> np.ndarray:
+    a = np.array([v for v in values if isinstance(v, float | int)], dtype=float)
+    return a[np.isfinite(a)]
+
+
+def summarise(records: list[dict[str, object]], key: str) -> dict[str, dict[str, object]]:
+    """Median and worst of each metric per value of ``key`` (kind or IMU rate)."""
+    out: dict[str, dict[str, object]] = {}
+    groups = sorted({r[key] for r in records}, key=lambda g: (str(type(g)), g))
+    for g in groups:
+        rs = [r for r in records if r[key] == g]
+        s: dict[str, object] = {"runs": len(rs), "aligned": sum(bool(r["aligned"]) for r in rs)}
+        for m, _, worse in METRICS:
+            a = _finite([r[m] for r in rs])
+            if a.size == 0:
+                s[m] = {"median": math.nan, "worst": math.nan, "worst_seed": None}
+                continue
+            i = int(np.argmax(a) if worse == "max" else np.argmin(a))
+            seeds = [r["seed"] for r in rs if np.isfinite(float(r[m]))]  # type: ignore[arg-type]
+            s[m] = {"median": float(np.median(a)), "worst": float(a[i]), "worst_seed": seeds[i]}
+        out[str(int(g) if isinstance(g, float) else g)] = s
+    return out
+
+
+def _fmt(x: object, digits: int = 2) -> str:
+    if x is None or (isinstance(x, float) and not math.isfinite(x)):
+        return "–"
+    return f"{x:.{digits}f}" if isinstance(x, float) else str(x)
+
+
+def _table(header: list[str], rows: list[list[str]]) -> str:
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    lines += ["| " + " | ".join(r) + " |" for r in rows]
+    return "\n".join(lines) + "\n"
+
+
+def _summary_table(title: str, summary: dict[str, dict[str, object]]) -> str:
+    header = [title, "runs", "aligned"] + [f"{t} (median / worst)" for _, t, _ in METRICS]
+    rows = []
+    for g, s in summary.items():
+        row = [g, str(s["runs"]), str(s["aligned"])]
+        for m, _, _ in METRICS:
+            v = s[m]
+            assert isinstance(v, dict)
+            d = 1 if m in ("within_2sigma_pct",) else 2
+            row.append(f"{_fmt(v['median'], d)} / {_fmt(v['worst'], d)}")
+        rows.append(row)
+    return _table(header, rows)
+
+
+def markdown_report(report: dict[str, object]) -> str:
+    records = report["runs"]
+    assert isinstance(records, list)
+    head = (
+        f"Scenario family, {report['set']} set: {len(records)} runs (seeds "
+        f"{report['seeds_text']}), configuration {report['config']}. Metrics from the end of "
+        "the alignment; the worst of 'within 2σ' is the lowest.\n\n"
+    )
+    by_kind = report["by_kind"]
+    by_rate = report["by_rate"]
+    assert isinstance(by_kind, dict) and isinstance(by_rate, dict)
+    per_run = _table(
+        [
+            "seed",
+            "kind",
+            "IMU Hz",
+            "mag Hz",
+            "s",
+            "aligned at s (rest s)",
+            "path m",
+            "final %",
+            "final m",
+            "RMSE m",
+            "tilt °",
+            "heading °",
+            "2σ %",
+            "NEES",
+            "features",
+        ],
+        [
+            [
+                str(r["seed"]),
+                str(r["kind"]),
+                f"{r['imu_rate_hz']:g}",
+                f"{r['mag_rate_hz']:.0f}",
+                f"{r['duration_s']:.0f}",
+                f"{_fmt(r['align_end_s'], 1)} ({r['initial_rest_s']:.1f})",
+                _fmt(r["path_m"], 1),
+                _fmt(r["final_pct"]),
+                _fmt(r["final_m"]),
+                _fmt(r["rmse_m"]),
+                _fmt(r["tilt_rms_deg"], 3),
+                _fmt(r["heading_rms_deg"], 3),
+                _fmt(r["within_2sigma_pct"], 0),
+                _fmt(r["nees_mean"], 1),
+                ", ".join(r["features"]),  # type: ignore[arg-type]
+            ]
+            for r in records
+        ],
+    )
+    return (
+        head
+        + "By vehicle kind:\n\n"
+        + _summary_table("kind", by_kind)
+        + "\nBy IMU rate (Hz):\n\n"
+        + _summary_table("IMU rate", by_rate)
+        + "\nPer run:\n\n"
+        + per_run
+        + f"\n({report['wall_s']:.0f} s wall time, {report['cpu_s']:.0f} s CPU time, "
+        f"{report['jobs']} workers)\n"
+    )
+
+
+# --- command line -------------------------------------------------------------------------
+
+
+def parse_seeds(text: str, seeds: range) -> list[int]:
+    """``0-19``, ``3,5,8-9``: seeds of the set; numbers below its first seed count from it
+    (``0-19`` of the report set is 10000–10019)."""
+    out: list[int] = []
+    for part in text.split(","):
+        part = part.strip()
+        if not part:
+            continue
+        lo, sep, hi = part.partition("-")
+        a, b = int(lo), int(hi) if sep else int(lo)
+        for n in range(a, b + 1):
+            s = n + seeds.start if n < seeds.start else n
+            if s not in seeds:
+                raise ValueError(f"seed {n} is not in the set ({seeds.start}–{seeds.stop - 1})")
+            out.append(s)
+    return sorted(set(out))
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--config", type=Path, help="sinsd.toml (default: the built-in defaults)")
+    p.add_argument("--set", choices=tuple(SETS), default="dev", help="seed set (default dev)")
+    p.add_argument("--seeds", help="subset of the set, e.g. 0-19 or 3,5,8 (default: all)")
+    p.add_argument("--kind", help=f"vehicle kinds to keep, comma-separated ({', '.join(KINDS)})")
+    p.add_argument("--jobs", type=int, default=2, help="worker processes (default 2)")
+    p.add_argument("--markdown", type=Path, help="write the tables here")
+    p.add_argument("--json", type=Path, help="write every number here")
+    args = p.parse_args(argv)
+    seeds_range = SETS[args.set]
+    try:
+        seeds = parse_seeds(args.seeds, seeds_range) if args.seeds else list(seeds_range)
+    except ValueError as exc:
+        p.error(f"--seeds: {exc}")
+    config_path = str(args.config) if args.config else None
+    _base_params(config_path)  # a bad file fails here, not in every worker
+    specs = [draw(s) for s in seeds]
+    if args.kind:
+        kinds = {k.strip() for k in args.kind.split(",") if k.strip()}
+        unknown = kinds - set(KINDS)
+        if unknown:
+            p.error(f"--kind: unknown {sorted(unknown)}; known: {', '.join(KINDS)}")
+        specs = [s for s in specs if s.kind in kinds]
+    if not specs:
+        p.error("no runs left to evaluate")
+    # Longest first, so that the workers finish together.
+    order = sorted(specs, key=lambda s: -s.duration_s * s.imu_rate_hz)
+    start = time.perf_counter()
+    records: list[dict[str, object]] = []
+    with ProcessPoolExecutor(max_workers=max(1, args.jobs)) as pool:
+        futures = [pool.submit(evaluate_seed, s.seed, config_path) for s in order]
+        for f in futures:
+            r = f.result()
+            records.append(r)
+            print(
+                f"seed {r['seed']} {r['kind']} {r['imu_rate_hz']:g} Hz: final "
+                f"{_fmt(r['final_pct'])} % of {_fmt(r['path_m'], 1)} m, tilt "
+                f"{_fmt(r['tilt_rms_deg'], 3)}°, heading {_fmt(r['heading_rms_deg'], 3)}° "
+                f"({r['render_s']:.1f} + {r['navigate_s']:.1f} s, CPU {r['cpu_s']:.1f} s)",
+                file=sys.stderr,
+            )
+    wall = time.perf_counter() - start
+    records.sort(key=lambda r: int(r["seed"]))  # type: ignore[arg-type]
+    cpu = sum(float(r["cpu_s"]) for r in records)  # type: ignore[arg-type]
+    for r in records:
+        del r["render_s"], r["navigate_s"], r["cpu_s"]  # timings vary; the numbers do not
+    report: dict[str, object] = {
+        "set": args.set,
+        "seeds_text": args.seeds or f"{seeds_range.start}–{seeds_range.stop - 1}",
+        "config": config_path or "defaults",
+        "runs": records,
+        "by_kind": summarise(records, "kind"),
+        "by_rate": summarise(records, "imu_rate_hz"),
+        "wall_s": wall,
+        "cpu_s": cpu,
+        "jobs": args.jobs,
+    }
+    text = markdown_report(report)
+    print(text)
+    print(
+        f"wall time {wall:.1f} s for {len(records)} runs on {args.jobs} workers "
+        f"(CPU time {cpu:.0f} s: {cpu / max(1, args.jobs):.0f} s of wall time on "
+        f"{args.jobs} idle cores)"
+    )
+    if args.markdown:
+        args.markdown.write_text(text, encoding="utf-8")
+    if args.json:
+        safe = _json_safe(report)
+        args.json.write_text(json.dumps(safe, indent=1, allow_nan=False) + "\n", encoding="utf-8")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
