@@ -136,7 +136,8 @@ def test_status_reports_no_missed_samples(daemon, poses):
     # late, by its ~1 ms poll resolution and the IMU's handlers): known to about a ms,
     # never worse than half a period (a poll sees the newest measurement only).
     assert mag.t_sigma_us_mean is not None and mag.t_sigma_us_mean < 1500.0
-    assert mag.t_sigma_us_max <= 0.5e6 / 140.0
+    # The period estimate follows the chip's clock within its ±7 % band.
+    assert mag.t_sigma_us_max <= 0.5e6 / (146.06 * 0.93)
     assert mag.out_of_order == mag.duplicate == 0
     assert st.navigator["mag_stale"] == 0 and st.gating.mag_stale in (0.0, None)
     assert st.calibration.source == "the simulated world's ideal calibration"
