@@ -751,7 +751,8 @@ def read_toml(path: str | Path) -> dict[str, Any]:
 
 
 def to_document(cfg: Config) -> dict[str, dict[str, Any]]:
-    """Every key's effective value as written in TOML (degrees, strings, lists)."""
+    """Every key's effective value as written in TOML (degrees, strings, lists); JSON-ready
+    too (the daemon's ``@cfg/config`` answer)."""
     return {
         section: {
             name: _show(key, _get(cfg, f"{key.part.where}.{key.field}"))
@@ -759,11 +760,6 @@ def to_document(cfg: Config) -> dict[str, dict[str, Any]]:
         }
         for section, table in KEYS.items()
     }
-
-
-def to_jsonable(cfg: Config) -> dict[str, dict[str, Any]]:
-    """The effective values as JSON-ready data (as in TOML: degrees, nested lists)."""
-    return to_document(cfg)
 
 
 # -- the documented example -------------------------------------------------------------------

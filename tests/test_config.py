@@ -291,7 +291,6 @@ def test_the_document_round_trips(given):
     assert all(set(doc[s]) == set(config.KEYS[s]) for s in doc)  # every key, effective
     again = config.from_mapping(doc)
     assert config.to_document(again) == doc
-    assert config.to_jsonable(again) == doc
     for section, table in given.items():
         for name, value in table.items():
             shown = doc[section][name]

@@ -86,7 +86,7 @@ def test_overrides_layer_on_the_file_and_round_trip_through_toml(tmp_path):
         ConfigError, match=r"state/overrides.toml: gating.mag_norm_tol_uT: must be > 0"
     ):
         config.load_with_overrides(path, {"gating": {"mag_norm_tol_uT": 0}}, "state/overrides.toml")
-    jsonable = config.to_jsonable(cfg)
+    jsonable = config.to_document(cfg)
     assert jsonable["zenoh"]["listen"] == ["tcp/127.0.0.1:7447"]
     assert jsonable["gating"]["recovery_s"] == 7.0 and jsonable["gating"]["mag_norm_tol_uT"] == 5.0
     # A mounting that permutes axes is shown as its axis string, whichever form set it.

@@ -239,7 +239,7 @@ class Settings:
             "overrides": self.overrides,
             "overrides_file": str(self.state_dir / OVERRIDES_FILE),
             "restart_sections": list(config.RESTART_SECTIONS),
-            "values": config.to_jsonable(self.cfg),
+            "values": config.to_document(self.cfg),
         }
 
     def calibration_doc(self) -> dict[str, Any]:
