@@ -13,27 +13,40 @@ session's access control; a reset needs the explicit request ``{"reset": true}``
 
 from __future__ import annotations
 
+import contextlib
 import json
 import logging
 import os
 import tomllib
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any, Final
 
 from sinsd import config
 from sinsd.config import Config, ConfigError
 from sinsd.transport.session import (
+    RESET_REQUEST,
     Control,
     Keys,
     TlsSettings,
     TransportError,
     ZenohSettings,
+    is_exact,
+    query_text,
+    reply_error,
+    reply_json,
     runtime_directory,
     socket_name,
 )
 
-__all__ = ["MAGCAL_FILE", "OVERRIDES_FILE", "Settings", "reset_requested", "zenoh_access"]
+__all__ = [
+    "MAGCAL_FILE",
+    "OVERRIDES_FILE",
+    "Queries",
+    "Settings",
+    "reset_requested",
+    "zenoh_access",
+]
 
 log = logging.getLogger("sinsd")
 
@@ -249,3 +262,69 @@ class Settings:
             "hard_iron_uT": [float(x) for x in p.mag_hard_iron_uT],
             "soft_iron": [[float(x) for x in r] for r in p.mag_soft_iron],
         }
+
+
+class Queries:
+    """The daemon's queryables: status for anyone the transport admits; config,
+    calibration and reset (``@cfg``) as the access control of ``zenoh_access`` allows.
+    A set must name its exact key, and a reset needs its explicit request payload."""
+
+    def __init__(
+        self,
+        settings: Settings,
+        keys: Keys,
+        status: Callable[[], Any],
+        reset: Callable[[], None],
+        restart: Callable[[Config], None],
+    ) -> None:
+        self.settings = settings
+        self.keys = keys
+        self._status = status
+        self._reset = reset
+        self._restart = restart
+
+    def serve(self, name: str, query: Any) -> None:
+        """Answer one query (on the loop thread)."""
+        keys = self.keys
+        try:
+            text = query_text(query)
+            if name == "status":
+                reply_json(query, keys.status, self._status().to_dict())
+            elif name == "reset":
+                # Only the explicit request on the exact key: a get, or a wildcard such as
+                # sinsd/*/@cfg/*, resets nothing.
+                if not (is_exact(query, keys.reset) and reset_requested(text)):
+                    reply_error(
+                        query,
+                        f"reset: send the payload {RESET_REQUEST.decode()} to {keys.reset} "
+                        "itself; a get without it, or on a wildcard, resets nothing",
+                    )
+                    return
+                self._reset()
+                reply_json(query, keys.reset, {"reset": True})
+            elif name == "config":
+                if text:
+                    self._exact_for_set(query, keys.config)
+                    self._restart(self.settings.set_config(text))
+                reply_json(query, keys.config, self.settings.config_doc())
+            elif name == "calibration":
+                if text:
+                    self._exact_for_set(query, keys.calibration)
+                    self._restart(self.settings.set_calibration(text))
+                reply_json(query, keys.calibration, self.settings.calibration_doc())
+            else:
+                reply_error(query, f"unknown queryable {name!r}")
+        except ConfigError as exc:
+            reply_error(query, str(exc))
+        except Exception as exc:
+            log.exception("query %s failed", name)
+            with contextlib.suppress(Exception):
+                reply_error(query, f"{name}: internal error: {exc!r}")
+
+    @staticmethod
+    def _exact_for_set(query: Any, key: str) -> None:
+        """A set must name its key: one wildcard query must not change every daemon."""
+        if not is_exact(query, key):
+            raise ConfigError(
+                f"a set must be sent to {key} itself, not to {query.key_expr}; nothing changed"
+            )

@@ -33,7 +33,7 @@ from typing import Any
 from sinsd.config import ConfigError
 from sinsd.conventions import NS_PER_S
 from sinsd.daemon import realtime
-from sinsd.daemon.control import Settings, reset_requested, zenoh_access
+from sinsd.daemon.control import Queries, Settings, zenoh_access
 from sinsd.daemon.factory import HardwareFactory, Sensors, SimFactory, open_sensors
 from sinsd.daemon.health import Health
 from sinsd.daemon.publish import Publisher
@@ -43,16 +43,12 @@ from sinsd.pipeline import Pipeline
 from sinsd.transport import status as st
 from sinsd.transport.sdnotify import SdNotifier
 from sinsd.transport.session import (
-    RESET_REQUEST,
     DaemonTransport,
     Keys,
     TransportError,
     default_prefix,
-    is_exact,
     open_session,
-    query_text,
     reply_error,
-    reply_json,
 )
 
 __all__ = ["EXIT_CONFIG", "EXIT_FAILURE", "Daemon"]
@@ -100,6 +96,9 @@ class Daemon:
             raise ConfigError(f"{cfg.source}: zenoh.prefix: {exc}") from None
         # Who may change the daemon, checked before anything is opened.
         self.zenoh_settings, self.control = zenoh_access(cfg, self.keys, environ)
+        self._queries = Queries(
+            self.settings, self.keys, self.status, self._reset, self._restart_navigator
+        )
         self.sensors: Sensors | None = None
         self.transport: DaemonTransport | None = None
         self.pipeline: Pipeline | None = None
@@ -419,7 +418,7 @@ class Daemon:
             f"missed {s.missed_samples}, latency p99 {p99} µs"
         )
 
-    # -- queryables (served on the loop thread) --
+    # -- queryables (served on the loop thread, by control.Queries) --
 
     def _on_query(self, name: str, query: Any) -> None:
         """Zenoh thread: hand the query to the loop."""
@@ -427,57 +426,15 @@ class Daemon:
         try:
             if loop is None:
                 raise RuntimeError("loop not running")
-            loop.call_soon_threadsafe(self._serve, name, query)
+            loop.call_soon_threadsafe(self._queries.serve, name, query)
         except RuntimeError:  # starting up or shutting down
             with contextlib.suppress(Exception):
                 reply_error(query, "sinsd is starting or stopping; try again")
 
-    def _serve(self, name: str, query: Any) -> None:
-        keys = self.keys
-        try:
-            text = query_text(query)
-            if name == "status":
-                reply_json(query, keys.status, self.status().to_dict())
-            elif name == "reset":
-                # Only the explicit request on the exact key: a get, or a wildcard such as
-                # sinsd/*/@cfg/*, resets nothing.
-                if not (is_exact(query, keys.reset) and reset_requested(text)):
-                    reply_error(
-                        query,
-                        f"reset: send the payload {RESET_REQUEST.decode()} to {keys.reset} "
-                        "itself; a get without it, or on a wildcard, resets nothing",
-                    )
-                    return
-                assert self.pipeline is not None and self.pipeline.nav is not None
-                self.pipeline.nav.reset()
-                log.info("reset requested over zenoh: redoing the initial alignment")
-                reply_json(query, keys.reset, {"reset": True})
-            elif name == "config":
-                if text:
-                    self._exact_for_set(query, keys.config)
-                    self._restart_navigator(self.settings.set_config(text))
-                reply_json(query, keys.config, self.settings.config_doc())
-            elif name == "calibration":
-                if text:
-                    self._exact_for_set(query, keys.calibration)
-                    self._restart_navigator(self.settings.set_calibration(text))
-                reply_json(query, keys.calibration, self.settings.calibration_doc())
-            else:
-                reply_error(query, f"unknown queryable {name!r}")
-        except ConfigError as exc:
-            reply_error(query, str(exc))
-        except Exception as exc:
-            log.exception("query %s failed", name)
-            with contextlib.suppress(Exception):
-                reply_error(query, f"{name}: internal error: {exc!r}")
-
-    @staticmethod
-    def _exact_for_set(query: Any, key: str) -> None:
-        """A set must name its key: one wildcard query must not change every daemon."""
-        if not is_exact(query, key):
-            raise ConfigError(
-                f"a set must be sent to {key} itself, not to {query.key_expr}; nothing changed"
-            )
+    def _reset(self) -> None:
+        assert self.pipeline is not None and self.pipeline.nav is not None
+        self.pipeline.nav.reset()
+        log.info("reset requested over zenoh: redoing the initial alignment")
 
     def _restart_navigator(self, cfg: Any) -> None:
         assert self.pipeline is not None
