@@ -20,8 +20,9 @@ episodes are placed at fixed fractions of the duration. Invariants:
 - **pose sequence**: no gap in the sequence numbers (the daemon counts no lost
   publication, so any gap is one it did not count) and none going back;
 - **memory**: the daemon's VmRSS over the last minute within 5 MB of the first minute
-  after warm-up (windows of min(60 s, duration / 5)), less RssShmem: Zenoh maps a local
-  client's 16 MB shared-memory pool into the daemon when that client connects;
+  after warm-up (windows of min(60 s, duration / 5); judged from 60 s on, shorter runs
+  only report it), less RssShmem: Zenoh's shared-memory pool (16 MB), which it creates
+  once a reply to a client on this host exceeds 3 KB (a status with long reasons);
 - **counters**: where the relationship with what the world injected is exact (the
   world logs its counts every 10 s; a status carrying ``injected`` is used instead):
   ``imu.corrupt >= checksum_read + imu_dead_bursts``, ``imu.bus_errors >=
@@ -62,6 +63,7 @@ NS = 1_000_000_000
 RATE_TOLERANCE = 0.10
 QUAT_TOLERANCE = 1e-6
 RSS_TOLERANCE_KB = 5 * 1024
+MEMORY_MIN_S = 60.0
 PAIR_MARGIN_NS = NS // 2
 """An injected-count snapshot is held against a status taken at least this much later,
 so that what it counts has reached the driver's counters."""
@@ -172,6 +174,8 @@ class PoseCheck:
     last_t_ns: int | None = None
     last_seq: int | None = None
     backwards: int = 0
+    gaps: list[tuple[int, int]] = field(default_factory=list)
+    """(t_ns of the pose after the gap, poses missing) as taken from the queue."""
     nan: int = 0
     infinite: int = 0
     not_unit: int = 0
@@ -187,6 +191,8 @@ class PoseCheck:
         if self.last_seq is not None and pose.seq <= self.last_seq:
             self.backwards += 1
             self._bad(f"seq {pose.seq} after {self.last_seq}")
+        elif self.last_seq is not None and pose.seq > self.last_seq + 1:
+            self.gaps.append((t, pose.seq - self.last_seq - 1))
         self.last_seq = pose.seq
         state = (*pose.q_nb, *pose.p_n_m, *pose.v_n_m_s, *pose.omega_b_rad_s)
         every = (*state, *pose.att_var_rad2, *pose.p_var_m2)
@@ -410,9 +416,11 @@ class Soak:
                 f"{poses.worst_norm_error:.3g})"
             )
         if self.sub_gaps:
+            t0 = self.log.started_ns or poses.first_t_ns
+            where = ", ".join(f"{n} before t = {(t - t0) / NS:.2f} s" for t, n in poses.gaps[:10])
             self.fail(
                 f"pose sequence: {self.sub_gaps} poses missing between sequence numbers "
-                "(the daemon counts no lost publication)"
+                f"(the daemon counts no lost publication): {where or 'in the dropped part'}"
             )
         if poses.backwards:
             self.fail(f"pose sequence: {poses.backwards} times back; first: {poses.first_bad}")
@@ -423,9 +431,10 @@ class Soak:
             )
 
     def check_memory(self) -> None:
-        """Median VmRSS over the last window against the first window after warm-up (the
-        first window), less RssShmem: a local Zenoh client's shared-memory pool (16 MB)
-        is mapped into the daemon when it connects, and that is the client's memory."""
+        """Median VmRSS over the last window against the one after warm-up (itself one
+        window long), less RssShmem: Zenoh's shared-memory pool, which is not the
+        daemon's heap. Judged from MEMORY_MIN_S on: shorter windows tell a leak from a
+        late one-off allocation no better than chance."""
         d = self.args.duration
         window = min(60.0, d / 5)
         first = [(kb, shm) for t, kb, shm in self.rss if window <= t < 2 * window]
@@ -441,6 +450,12 @@ class Soak:
         self.rss_first_kb, self.rss_last_kb = a, b
         self.shm_first_kb = median([shm for _, shm in first])
         self.shm_last_kb = median([shm for _, shm in last])
+        if d < MEMORY_MIN_S:
+            self.notes.append(
+                f"memory: not judged in a {d:g} s soak (from {MEMORY_MIN_S:g} s on): "
+                f"{(b - a) / 1024:+.1f} MB between its first and last {window:g} s"
+            )
+            return
         if abs(b - a) > RSS_TOLERANCE_KB:
             self.fail(
                 f"memory: VmRSS less RssShmem {a / 1024:.1f} MB over {window:g} s after "
