@@ -92,3 +92,34 @@ def test_an_imu_that_stays_dead_ends_sampling_with_its_cause():
         with pytest.raises(DataReadyTimeoutError, match=r"no IMU sample for .*SPI transfer failed"):
             run_sync(sensors, pipe, t0 + 30 * NS_PER_S, imu_timeout_s=3.0)
     assert sensors.imu_off
+
+
+def test_a_magnetometer_whose_status_never_sets_is_taken_out():
+    factory, sensors, _, pipe = bring_up()
+    world = factory.world
+    with sensors:
+        t0 = factory.clock_ns()
+        run_sync(sensors, pipe, t0 + 3 * NS_PER_S)
+        world.faults.rm3100.dead = "zeros"  # STATUS reads 0: "not ready" forever
+        run_sync(sensors, pipe, t0 + 6 * NS_PER_S)
+        # Taken out for its silence; the re-probes since then find no chip answering.
+        assert sensors.counters.mag_failures >= 2
+        assert "MISO reads all zeros" in sensors.mag_off
+        world.faults.rm3100.dead = None
+        run_sync(sensors, pipe, t0 + 40 * NS_PER_S)
+    assert not sensors.mag_off and sensors.counters.mag_restarts >= 1
+
+
+def test_samples_lost_while_the_chip_answered_zeros_are_not_a_loop_stall():
+    factory, sensors, _, pipe = bring_up()
+    world = factory.world
+    with sensors:
+        t0 = factory.clock_ns()
+        run_sync(sensors, pipe, t0 + 2 * NS_PER_S)
+        world.faults.adis.dead = "zeros"
+        run_sync(sensors, pipe, t0 + 3 * NS_PER_S, imu_timeout_s=30.0)
+        world.faults.adis.dead = None
+        run_sync(sensors, pipe, t0 + 4 * NS_PER_S, imu_timeout_s=30.0)
+    assert sensors.imu.stats.corrupt_bursts > 50
+    assert sensors.counters.loop_stalls == 0
+    assert pipe.counters.time_gaps >= 1

@@ -238,6 +238,9 @@ class Sensors(ClosesOnExit):
     mag_retry_ns: int = 0
     _imu_backoff_s: float = _BACKOFF_FIRST_S
     _mag_backoff_s: float = _BACKOFF_FIRST_S
+    _bad_bursts: int = 0
+    _mag_last_ns: int = 0
+    """When the magnetometer last gave a sample (or was started)."""
     _closed: bool = False
 
     @property
@@ -266,6 +269,22 @@ class Sensors(ClosesOnExit):
         self.mag_off = str(exc)
         self.mag_retry_ns = self.factory.clock_ns() + round(self._mag_backoff_s * NS_PER_S)
         self._mag_backoff_s = min(2 * self._mag_backoff_s, _BACKOFF_MAX_S)
+
+    def mag_sample(self, m: MagSample | None) -> MagSample | None:
+        """Note a magnetometer result; one silent for ten periods (at least 1 s) is a
+        fault: a chip whose STATUS never sets (MISO stuck, chip gone) is taken out too."""
+        now = self.factory.clock_ns()
+        if m is not None or not self._mag_last_ns:
+            self._mag_last_ns = now
+            return m
+        silent_ns = now - self._mag_last_ns
+        limit_ns = max(NS_PER_S, round(10 * NS_PER_S / (self.mag_rate_hz or 1.0)))
+        if silent_ns > limit_ns:
+            self.mag_failed(
+                HardwareError(f"RM3100: no measurement for {silent_ns / NS_PER_S:.1f} s")
+            )
+            self._mag_last_ns = 0
+        return None
 
     def restart_imu(self) -> bool:
         """Re-probe and reconfigure the IMU; False (and the next try scheduled) on failure."""
@@ -302,14 +321,19 @@ class Sensors(ClosesOnExit):
             return False
         self.mag_off = ""
         self._mag_backoff_s = _BACKOFF_FIRST_S
+        self._mag_last_ns = self.factory.clock_ns()
         self.counters.mag_restarts += 1
         return True
 
     def note_missed(self, s: ImuSample, prev_t_ns: int, stall_s: float) -> float:
-        """The chip counted samples we never read (``s.missed``): the reader was late by
-        the gap since ``prev_t_ns``; a gap over ``stall_s`` counts as a stall. The gap, s."""
+        """The chip counted samples we never read (``s.missed``) in the gap since
+        ``prev_t_ns``, s (returned). Without failed bursts in it the reader was late: a gap
+        over ``stall_s`` counts as a stall; with them the chip was (they are counted)."""
         gap_s = (s.t_ns - prev_t_ns) / NS_PER_S
-        if gap_s > stall_s:
+        st = self.imu.stats
+        bad = st.corrupt_bursts + st.bus_errors + st.stale_samples
+        chip_failed, self._bad_bursts = bad != self._bad_bursts, bad
+        if gap_s > stall_s and not chip_failed:
             c = self.counters
             c.loop_stalls += 1
             c.longest_stall_s = max(c.longest_stall_s, gap_s)
@@ -421,7 +445,7 @@ def run_sync(
             if s is not None:
                 if s.missed and pipeline.last_imu_ns >= 0:
                     sensors.note_missed(s, pipeline.last_imu_ns, stall_s)
-                last_imu_ns = s.t_ns
+                last_imu_ns = clock()  # the reader's clock: a stamp may step back
                 pipeline.imu(s)
                 if on_imu is not None:
                     on_imu(s)
@@ -433,11 +457,11 @@ def run_sync(
             continue
         try:
             if mag.drdy is not None and mag.drdy.wait(0.0):
-                m: MagSample | None = mag.on_edges()
+                m: MagSample | None = sensors.mag_sample(mag.on_edges())
                 if m is not None:
                     pipeline.mag(m)
             if clock() >= mag.next_poll_ns:
-                m = mag.poll()
+                m = sensors.mag_sample(mag.poll())
                 if m is not None:
                     pipeline.mag(m)
         except HardwareError as exc:

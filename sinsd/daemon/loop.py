@@ -352,16 +352,18 @@ class Daemon:
         mag = sensors.mag
         if sensors.mag_off:
             return
+        m = None
         try:
-            m = mag.on_edges() if edge else mag.poll()
+            m = sensors.mag_sample(mag.on_edges() if edge else mag.poll())
         except HardwareError as exc:
+            sensors.mag_failed(exc)
+        if sensors.mag_off:  # failed, or silent too long
             # Navigation goes on with gyro and accelerometer; the chip is re-probed.
             self._remove_reader(mag.drdy)
             if self._mag_timer is not None:
                 self._mag_timer.cancel()
                 self._mag_timer = None
-            sensors.mag_failed(exc)
-            log.warning("RM3100 off, re-probing: %s", exc)
+            log.warning("RM3100 off, re-probing: %s", sensors.mag_off)
             self._call_at_ns(sensors.mag_retry_ns, self._retry_mag)
             return
         if m is not None:

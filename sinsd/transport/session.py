@@ -223,8 +223,11 @@ def zenoh_config(settings: ZenohSettings) -> zenoh.Config:
         "listen": {"endpoints": list(settings.listen)},
         "connect": {"endpoints": list(settings.connect)},
     }
+    # No shared-memory transport: a reply over 3 kB to a client on the same host would
+    # make Zenoh allocate a 16 MB pool in the daemon, and sinsd's records are small.
+    doc["transport"] = {"shared_memory": {"enabled": False}}
     if settings.tls is not None:
-        doc["transport"] = {"link": {"tls": settings.tls.zenoh()}}
+        doc["transport"]["link"] = {"tls": settings.tls.zenoh()}
     if settings.access_control is not None:
         doc["access_control"] = dict(settings.access_control)
     try:
