@@ -53,7 +53,7 @@ import time
 from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Final, Protocol
+from typing import TYPE_CHECKING, Any, Final, Protocol
 
 import numpy as np
 
@@ -580,8 +580,8 @@ class _Injector:
         self._imu_dead_on = False
         self._mag_dead_on = False
         self._disturbed_on = False
-        self._imu_dead_before: str | None = None
-        self._mag_dead_before: str | None = None
+        self._dead_before: dict[str, str | None] = {}
+        """Each chip's fault before its dead episode, while one lasts."""
         self._checksum_pending = 0
         self._imu_spi_pending = 0
         self._mag_spi_pending = 0
@@ -611,30 +611,27 @@ class _Injector:
     def _t_s(self, now_ns: int) -> float:
         return (now_ns - self.counts.started_ns) / NS_PER_S
 
+    def _toggle_dead(self, f: Any, chip: str, t: float) -> bool:
+        """Start (MISO stuck at zeros) or end a chip's dead episode; True when it starts."""
+        before = self._dead_before
+        if chip not in before:
+            before[chip], f.dead = f.dead, "zeros"
+            log.warning("simulated faults: %s MISO stuck at zeros (t = %.3f s)", chip, t)
+            return True
+        f.dead = before.pop(chip)
+        log.warning("simulated faults: %s answers again (t = %.3f s)", chip, t)
+        return False
+
     def episodes(self, now_ns: int) -> None:
         """Start and end the timed episodes due at ``now_ns``."""
         spec, c = self.spec, self.counts
         t = self._t_s(now_ns)
         if spec.imu_dead and _active(spec.imu_dead, t) != self._imu_dead_on:
-            f = self.world.adis.faults
-            self._imu_dead_on = not self._imu_dead_on
-            if self._imu_dead_on:
-                c.imu_dead += 1
-                self._imu_dead_before, f.dead = f.dead, "zeros"
-                log.warning("simulated faults: ADIS16470 MISO stuck at zeros (t = %.3f s)", t)
-            else:
-                f.dead = self._imu_dead_before
-                log.warning("simulated faults: ADIS16470 answers again (t = %.3f s)", t)
+            self._imu_dead_on = self._toggle_dead(self.world.adis.faults, "ADIS16470", t)
+            c.imu_dead += self._imu_dead_on
         if spec.mag_dead and _active(spec.mag_dead, t) != self._mag_dead_on:
-            f = self.world.rm3100.faults
-            self._mag_dead_on = not self._mag_dead_on
-            if self._mag_dead_on:
-                c.mag_dead += 1
-                self._mag_dead_before, f.dead = f.dead, "zeros"
-                log.warning("simulated faults: RM3100 MISO stuck at zeros (t = %.3f s)", t)
-            else:
-                f.dead = self._mag_dead_before
-                log.warning("simulated faults: RM3100 answers again (t = %.3f s)", t)
+            self._mag_dead_on = self._toggle_dead(self.world.rm3100.faults, "RM3100", t)
+            c.mag_dead += self._mag_dead_on
         if spec.mag_disturbance and _active(spec.mag_disturbance, t) != self._disturbed_on:
             self._disturbed_on = not self._disturbed_on
             if self._disturbed_on:
