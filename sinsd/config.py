@@ -130,14 +130,49 @@ class HardwareConfig:
         validate(self)
 
 
+_HOST_PORT_PROTOCOLS = ("tcp", "udp", "tls", "quic", "ws")
+_PATH_PROTOCOLS = ("unixsock-stream", "unixpipe", "serial", "vsock")
+_HOST_PORT = re.compile(r"(?:\[[0-9A-Fa-f:.]+\]|[A-Za-z0-9.\-]+):(\d{1,5})")
+
+
+def parse_endpoints(value: object) -> tuple[str, ...]:
+    """Zenoh endpoints ``<protocol>/<address>``, checked here so that a typo is a
+    configuration error naming the key, not a transport failure at start."""
+    if not isinstance(value, (list, tuple)) or not all(isinstance(v, str) for v in value):
+        raise ValueError(f"expected a list of strings (endpoints), got {value!r}")
+    for endpoint in value:
+        proto, sep, rest = endpoint.partition("/")
+        address = rest.split("?", 1)[0].split("#", 1)[0]
+        if not sep or proto not in _HOST_PORT_PROTOCOLS + _PATH_PROTOCOLS:
+            known = ", ".join(_HOST_PORT_PROTOCOLS + _PATH_PROTOCOLS)
+            raise ValueError(f"{endpoint!r}: expected <protocol>/<address> with one of {known}")
+        if proto in _HOST_PORT_PROTOCOLS:
+            m = _HOST_PORT.fullmatch(address)
+            if m is None or int(m.group(1)) > 65535:
+                raise ValueError(
+                    f"{endpoint!r}: expected {proto}/<host>:<port>, e.g. {proto}/127.0.0.1:7447"
+                )
+        elif not address:
+            raise ValueError(f"{endpoint!r}: the {proto} endpoint needs an address")
+    return tuple(value)
+
+
 @dataclass(frozen=True, slots=True)
 class ZenohConfig:
     """``[zenoh]``: the daemon's Zenoh session and key prefix."""
 
     mode: str = param("peer", choices=("peer", "client"), doc="zenoh session mode")
-    listen: tuple[str, ...] = param((DEFAULT_ENDPOINT,), doc="endpoints the daemon listens on")
+    listen: tuple[str, ...] = param(
+        (DEFAULT_ENDPOINT,),
+        parse=parse_endpoints,
+        show=list,
+        doc="endpoints the daemon listens on",
+    )
     connect: tuple[str, ...] = param(
-        (), doc="endpoints to connect to (a zenoh router, e.g. tcp/10.0.0.1:7447)"
+        (),
+        parse=parse_endpoints,
+        show=list,
+        doc="endpoints to connect to (a zenoh router, e.g. tcp/10.0.0.1:7447)",
     )
     multicast_scouting: bool = param(False, doc="UDP multicast discovery (224.0.0.224:7446)")
     prefix: str = param("", doc="key prefix; empty: sinsd/<hostname>")

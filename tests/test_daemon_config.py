@@ -136,3 +136,32 @@ def test_unit_keeps_devices_and_realtime_usable():
     )
     # systemd has no trailing comments: a '#' inside a value would become part of it.
     assert not any("#" in v for vs in u.values() for v in vs)
+
+
+@pytest.mark.parametrize(
+    "endpoint, words",
+    [
+        ("tcp/127.0.0.1", r"expected tcp/<host>:<port>"),
+        ("tcp/127.0.0.1:99999", r"expected tcp/<host>:<port>"),
+        ("127.0.0.1:7447", r"expected <protocol>/<address>"),
+        ("tpc/127.0.0.1:7447", r"expected <protocol>/<address>"),
+        ("unixsock-stream/", r"the unixsock-stream endpoint needs an address"),
+    ],
+)
+def test_a_malformed_endpoint_is_a_configuration_error(endpoint, words):
+    # Not a transport failure at start (exit 1, restarted by systemd into the same error).
+    for key in ("listen", "connect"):
+        with pytest.raises(config.ConfigError, match=rf"zenoh\.{key}: '.*': {words}"):
+            config.from_mapping({"zenoh": {key: [endpoint]}})
+
+
+def test_wellformed_endpoints_load():
+    cfg = config.from_mapping(
+        {
+            "zenoh": {
+                "listen": ["tcp/0.0.0.0:7447", "tcp/[::1]:7448", "unixsock-stream//run/s.sock"],
+                "connect": ["tls/router.local:7447", "udp/10.0.0.1:7447?iface=eth0"],
+            }
+        }
+    )
+    assert cfg.zenoh.listen[1] == "tcp/[::1]:7448"
