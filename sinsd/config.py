@@ -270,7 +270,7 @@ _INJECT_RATES = (
     "imu_spi_error",
     "mag_spi_error",
 )
-_INJECT_EPISODES = ("imu_dead", "mag_dead", "mag_disturbance")
+_INJECT_EPISODES = ("imu_dead", "mag_dead", "mag_disturbance", "mag_saturation")
 _INJECT_NAMES = (*_INJECT_RATES, "mag_spi_burst", *_INJECT_EPISODES, "time_jump", "seed")
 _NUMBER = r"[+-]?(?:\d+(?:\.\d*)?|\.\d+)(?:[eE][+-]?\d+)?"
 _MAG_SPI_BURST = 5
@@ -307,6 +307,9 @@ class InjectSpec:
     """RM3100 MISO stuck at zeros from start for duration, then back."""
     mag_disturbance: tuple[tuple[float, float], ...] = ()
     """A 30 µT field offset (nav frame, east) from start for duration."""
+    mag_saturation: tuple[tuple[float, float], ...] = ()
+    """A 2000 µT field along the body's z (a magnet against the sensor, beyond the RM3100's
+    ±800 µT range) from start for duration."""
     time_jump: tuple[float, ...] = ()
     """One IMU edge timestamp 50 ms back at each of these times."""
     seed: int = 0
@@ -329,7 +332,8 @@ class InjectSpec:
     def parse(cls, value: object) -> InjectSpec:
         """``name=value,...``: probabilities ``checksum``, ``counter_jump``, ``drdy_miss``,
         ``drdy_drop``, ``imu_spi_error``, ``mag_spi_error`` in [0, 1]; ``mag_spi_burst=N``;
-        episodes ``imu_dead``, ``mag_dead``, ``mag_disturbance`` as ``START+DURATION`` (s,
+        episodes ``imu_dead``, ``mag_dead``, ``mag_disturbance``, ``mag_saturation`` as
+        ``START+DURATION`` (s,
         repeatable); ``time_jump=T`` (s, repeatable); ``seed=N``. ValueError naming the
         item that is wrong."""
         if isinstance(value, InjectSpec):

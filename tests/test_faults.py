@@ -123,3 +123,27 @@ def test_samples_lost_while_the_chip_answered_zeros_are_not_a_loop_stall():
     assert sensors.imu.stats.corrupt_bursts > 50
     assert sensors.counters.loop_stalls == 0
     assert pipe.counters.time_gaps >= 1
+
+
+def test_a_saturated_magnetometer_is_not_used_and_says_so():
+    from sinsd.config import InjectSpec
+
+    sim = SimConfig(
+        scenario="static", duration_s=60.0, seed=3, inject=InjectSpec.parse("mag_saturation=3+3")
+    )
+    factory = SimFactory(sim, realtime=False)
+    sensors = open_sensors(factory, HardwareConfig(imu_rate_hz=100.0, mag_rate_hz=37.0))
+    sink = Collect()
+    pipe = Pipeline(Navigator(NavigatorParams(align_max_s=2.0)), sink, imu_period_s=0.01)
+    with sensors:
+        t0 = factory.clock_ns()
+        run_sync(sensors, pipe, t0 + 4 * NS_PER_S)
+        n_before = len(sink.mag_t)
+        run_sync(sensors, pipe, t0 + 5 * NS_PER_S)
+        # Saturated readings are read and counted, never handed on, and not a chip fault.
+        assert sensors.mag.stats.out_of_range > 20
+        assert len(sink.mag_t) - n_before < 5
+        assert not sensors.mag_off
+        run_sync(sensors, pipe, t0 + 12 * NS_PER_S)
+    assert factory.world.injected.mag_saturation == 1
+    assert len(sink.mag_t) - n_before > 150  # back after the episode

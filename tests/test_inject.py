@@ -195,7 +195,7 @@ def test_bring_up_survives_any_probability_then_every_burst_is_corrupt() -> None
 SPEC_ALL = (
     "checksum=0.02,counter_jump=0.005,drdy_miss=0.005,drdy_drop=0.005,imu_spi_error=0.005,"
     "mag_spi_error=0.005,mag_spi_burst=2,imu_dead=1+0.3,mag_dead=1.5+0.3,"
-    "mag_disturbance=2+1,time_jump=0.5"
+    "mag_disturbance=2+1,mag_saturation=2.5+0.3,time_jump=0.5"
 )
 
 

@@ -91,6 +91,7 @@ def default_spec(duration_s: float, quick: bool, seed: int) -> str:
         f"imu_dead={2 * d / 3:.3g}+{dead:.3g}",
         f"mag_dead={d / 3:.3g}+{min(5.0, d / 12):.3g}",
         f"mag_disturbance={d / 2:.3g}+{min(20.0, d / 6):.3g}",
+        f"mag_saturation={5 * d / 6:.3g}+{min(3.0, d / 20):.3g}",
         f"time_jump={d / 4:.3g}",
         f"time_jump={3 * d / 4:.3g}",
     ]

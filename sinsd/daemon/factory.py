@@ -240,6 +240,7 @@ class Sensors(ClosesOnExit):
     _mag_backoff_s: float = _BACKOFF_FIRST_S
     _bad_bursts: int = 0
     _mag_last_ns: int = 0
+    _mag_reads: int = 0
     """When the magnetometer last gave a sample (or was started)."""
     _closed: bool = False
 
@@ -274,8 +275,10 @@ class Sensors(ClosesOnExit):
         """Note a magnetometer result; one silent for ten periods (at least 1 s) is a
         fault: a chip whose STATUS never sets (MISO stuck, chip gone) is taken out too."""
         now = self.factory.clock_ns()
-        if m is not None or not self._mag_last_ns:
-            self._mag_last_ns = now
+        assert self.mag is not None
+        reads = self.mag.stats.reads  # a saturated reading is read, not returned: not silence
+        if m is not None or reads != self._mag_reads or not self._mag_last_ns:
+            self._mag_last_ns, self._mag_reads = now, reads
             return m
         silent_ns = now - self._mag_last_ns
         limit_ns = max(NS_PER_S, round(10 * NS_PER_S / (self.mag_rate_hz or 1.0)))

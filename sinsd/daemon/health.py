@@ -90,6 +90,7 @@ class Health:
             "imu_failures": sc.imu_failures,
             "mag_bus_errors": 0 if mag is None else mag.stats.bus_errors,
             "mag_failures": sc.mag_failures,
+            "mag_out_of_range": 0 if mag is None else mag.stats.out_of_range,
             "time_gaps": p.counters.time_gaps,
             "loop_stalls": sc.loop_stalls,
         }
@@ -119,6 +120,7 @@ class Health:
             imu_failures=d("imu_failures"),
             mag_bus_errors=d("mag_bus_errors"),
             mag_failures=d("mag_failures"),
+            mag_out_of_range=d("mag_out_of_range"),
             time_gaps=d("time_gaps"),
             loop_stalls=d("loop_stalls"),
             acc_rejected=ratio("acc_rejected", "steps"),
@@ -146,6 +148,11 @@ class Health:
             nominal = sensors.mag_rate_hz or 0.0
             if sensors.mag_off:
                 out.append(f"magnetometer off ({sensors.mag_off})")
+            elif w10.mag_out_of_range:
+                out.append(
+                    f"magnetometer saturated (beyond ±800 µT): {w10.mag_out_of_range} "
+                    "readings in 10 s"
+                )
             elif w1.span_s and w1.mag_hz < 0.5 * nominal:
                 out.append(f"magnetometer rate {w1.mag_hz:.0f} Hz of {nominal:.0f}")
         if flags & int(NavFlags.DR_INVALID):
@@ -192,6 +199,7 @@ class Health:
                 failures=sensors.counters.mag_failures,
                 restarts=sensors.counters.mag_restarts,
                 off=sensors.mag_off,
+                out_of_range=mag.stats.out_of_range,
             )
         params = nav.params
         flags = int(nav.solution.flags)

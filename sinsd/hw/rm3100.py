@@ -117,6 +117,8 @@ class Rm3100Chip:
     lr_osc_hz: float
     axis_overhead_s: float
     bist_timeout_s: float
+    range_uT: float
+    """Measurement range per axis, µT (UM-r03 Table 3-1): beyond it a reading is saturated."""
 
 
 CHIP: Final = Rm3100Chip(
@@ -138,6 +140,7 @@ CHIP: Final = Rm3100Chip(
     lr_osc_hz=180_000.0,
     axis_overhead_s=60e-6,
     bist_timeout_s=0.050,
+    range_uT=800.0,
 )
 
 
@@ -196,6 +199,8 @@ class Rm3100Stats:
     """Waits for data-ready that ran out."""
     lost_edges: int = 0
     """DRDY edges the kernel dropped (pin mode only)."""
+    out_of_range: int = 0
+    """Measurements with an axis beyond the ±800 µT range (saturated): read, not returned."""
 
 
 class ContinuousTiming:
@@ -529,6 +534,10 @@ class Rm3100:
             self.timing.read_failed(self._clock_ns())
             return None
         self.timing.read_done(self._clock_ns())
+        if max(abs(v) for v in r.mag_s_uT) > CHIP.range_uT:
+            # Beyond the specified range the reading says nothing about the field.
+            self.stats.out_of_range += 1
+            return None
         t_ns = max(t_ns, self.timing.last_t_ns + 1)
         self.timing.last_t_ns = t_ns
         return MagSample(t_ns=t_ns, mag_s_uT=r.mag_s_uT, t_sigma_ns=sigma_ns)

@@ -119,6 +119,8 @@ COUNTER_JUMP_SAMPLES: Final = 3
 TIME_JUMP_NS: Final = 50_000_000
 """How far back an injected ``time_jump`` stamps one IMU data-ready edge."""
 MAG_DISTURBANCE_UT: Final = (30.0, 0.0, 0.0)
+MAG_SATURATION_UT: Final = (0.0, 0.0, 2000.0)
+"""Field offset of an injected ``mag_saturation``, body frame: beyond the ±800 µT range."""
 """Field offset of an injected ``mag_disturbance``: 30 µT, nav frame (ENU: east)."""
 _INJECT_LOG_S: Final = 10.0
 """Period of the injected-counts log line in real time."""
@@ -543,6 +545,7 @@ class Injected:
     mag_dead: int = 0
     """Dead-magnetometer episodes begun."""
     mag_disturbance: int = 0
+    mag_saturation: int = 0
     """Field disturbance episodes begun."""
     time_jump: int = 0
     """IMU edges stamped TIME_JUMP_NS back."""
@@ -580,6 +583,7 @@ class _Injector:
         self._imu_dead_on = False
         self._mag_dead_on = False
         self._disturbed_on = False
+        self._saturated_on = False
         self._dead_before: dict[str, str | None] = {}
         """Each chip's fault before its dead episode, while one lasts."""
         self._checksum_pending = 0
@@ -599,11 +603,14 @@ class _Injector:
         self.counts.started_ns = now_ns
         self._next_log_ns = now_ns + round(_INJECT_LOG_S * NS_PER_S)
         t0_s = float(w.time_s(now_ns))
-        if spec.mag_disturbance:
-            offsets = tuple(
-                FieldOffset(t0_s + a, t0_s + a + d, MAG_DISTURBANCE_UT, "n", min(0.5, d / 2))
-                for a, d in spec.mag_disturbance
-            )
+        offsets = tuple(
+            FieldOffset(t0_s + a, t0_s + a + d, MAG_DISTURBANCE_UT, "n", min(0.5, d / 2))
+            for a, d in spec.mag_disturbance
+        ) + tuple(
+            FieldOffset(t0_s + a, t0_s + a + d, MAG_SATURATION_UT, "b", min(0.05, d / 2))
+            for a, d in spec.mag_saturation
+        )
+        if offsets:
             env = w.environment
             w.environment = dataclasses.replace(env, disturbances=env.disturbances + offsets)
         log.info("simulated faults: injecting %s from now (CLOCK_MONOTONIC %d ns)", spec, now_ns)
@@ -632,6 +639,14 @@ class _Injector:
         if spec.mag_dead and _active(spec.mag_dead, t) != self._mag_dead_on:
             self._mag_dead_on = self._toggle_dead(self.world.rm3100.faults, "RM3100", t)
             c.mag_dead += self._mag_dead_on
+        if spec.mag_saturation and _active(spec.mag_saturation, t) != self._saturated_on:
+            self._saturated_on = not self._saturated_on
+            c.mag_saturation += self._saturated_on
+            log.warning(
+                "simulated faults: magnetometer saturation (2000 µT) %s (t = %.3f s)",
+                "begins" if self._saturated_on else "ends",
+                t,
+            )
         if spec.mag_disturbance and _active(spec.mag_disturbance, t) != self._disturbed_on:
             self._disturbed_on = not self._disturbed_on
             if self._disturbed_on:

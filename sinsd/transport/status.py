@@ -79,6 +79,8 @@ class MagHealth:
     restarts: int = 0
     off: str = ""
     """Why the magnetometer is off now ("" while it is read)."""
+    out_of_range: int = 0
+    """Readings beyond the chip's ±800 µT range (saturated), not used."""
 
 
 @dataclass(slots=True)
@@ -95,6 +97,7 @@ class Window:
     imu_failures: int = 0
     mag_bus_errors: int = 0
     mag_failures: int = 0
+    mag_out_of_range: int = 0
     time_gaps: int = 0
     loop_stalls: int = 0
     acc_rejected: float | None = None
