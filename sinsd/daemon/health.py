@@ -15,8 +15,8 @@ from typing import Any
 
 from sinsd.conventions import NS_PER_S
 from sinsd.daemon.control import Settings
-from sinsd.daemon.factory import Sensors
 from sinsd.daemon.publish import Publisher
+from sinsd.daemon.sensors import Sensors
 from sinsd.pipeline import Pipeline
 from sinsd.samples import NavFlags
 from sinsd.transport import status as st

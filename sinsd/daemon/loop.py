@@ -34,9 +34,10 @@ from sinsd.config import ConfigError
 from sinsd.conventions import NS_PER_S
 from sinsd.daemon import realtime
 from sinsd.daemon.control import Queries, Settings, zenoh_access
-from sinsd.daemon.factory import HardwareFactory, Sensors, SimFactory, open_sensors
+from sinsd.daemon.factory import HardwareFactory, SimFactory, open_sensors
 from sinsd.daemon.health import Health
 from sinsd.daemon.publish import Publisher
+from sinsd.daemon.sensors import Sensors
 from sinsd.hw.bus import DataReadyTimeoutError, HardwareError
 from sinsd.nav.navigator import Navigator
 from sinsd.pipeline import Pipeline

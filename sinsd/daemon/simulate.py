@@ -14,7 +14,8 @@ from typing import Any, TextIO
 
 from sinsd.config import HardwareConfig, SimConfig
 from sinsd.conventions import NS_PER_S
-from sinsd.daemon.factory import SimFactory, open_sensors, run_sync
+from sinsd.daemon.factory import SimFactory, open_sensors
+from sinsd.daemon.sensors import run_sync
 from sinsd.pipeline import Pipeline, PipelineCounters
 from sinsd.recording import SensorCsvSink, TruthCsvWriter
 from sinsd.samples import ImuSample
