@@ -854,8 +854,7 @@ def example_toml(set_keys: Mapping[str, Any] = SERVICE_EXAMPLE) -> str:
             else:
                 value = _toml_default(key)
                 assign = f"# {name} = {value}" if value else f"# {name} ="
-            unit = "° or °-based" if s.angular else s.unit
-            unit = _DEG_UNITS.get(s.unit, unit)
+            unit = _DEG_UNITS.get(s.unit, s.unit)
             doc = s.doc + (f" [{unit}]" if unit else "")
             if s.profile:
                 presets = ", ".join(

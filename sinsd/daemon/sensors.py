@@ -13,7 +13,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
-from sinsd.config import HardwareConfig
+from sinsd.config import DaemonConfig, HardwareConfig
 from sinsd.conventions import NS_PER_S
 from sinsd.hw import adis16470, rm3100
 from sinsd.hw.bus import ClosesOnExit, DataReadyTimeoutError, HardwareError
@@ -197,7 +197,7 @@ def run_sync(
     until_ns: int,
     *,
     imu_timeout_s: float | None = None,
-    stall_s: float = 0.1,
+    stall_s: float | None = None,
     on_imu: Callable[[ImuSample], None] | None = None,
 ) -> None:
     """Sample until ``until_ns`` (CLOCK_MONOTONIC of the factory): IMU samples at their
@@ -210,6 +210,8 @@ def run_sync(
     imu, mag = sensors.imu, sensors.mag
     assert imu.drdy is not None
     clock = sensors.factory.clock_ns
+    if stall_s is None:
+        stall_s = DaemonConfig().stall_s
     timeout_ns = round((imu_timeout_s or max(0.05, 10.0 / sensors.imu_rate_hz)) * NS_PER_S)
     last_imu_ns = clock()
     while (now := clock()) < until_ns:

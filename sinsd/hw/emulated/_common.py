@@ -14,9 +14,6 @@ def _round_half_up(x: float) -> int:
     return math.floor(x + 0.5)
 
 
-def _signed16(word: int) -> int:
-    return word - 0x10000 if word & 0x8000 else word
-
 
 def _vector3(value: Sequence[float] | np.ndarray, what: str) -> np.ndarray:
     arr = np.asarray(value, dtype=np.float64)
