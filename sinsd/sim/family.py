@@ -444,19 +444,45 @@ def _draw_chair(rng: np.random.Generator, d: float, rest0: float) -> tuple[Plana
             break
     sway, sway_feats = _draw_sway(rng, 0.35, 1.0)
     feats |= sway_feats
-    plan = PlanarPlan(
+    plan = _planar_plan(
+        rng,
+        moves,
+        turns,
+        sway,
+        pitch_deg=(0.2, 1.0),
+        rock_s=(0.2, 0.5),
+        roll_deg=(0.1, 0.5),
+        vibration_deg=0.05,
+        vibration_hz=(6.0, 15.0),
+    )
+    return plan, feats
+
+
+def _planar_plan(
+    rng: np.random.Generator,
+    moves: list,
+    turns: list,
+    sway: dict,
+    *,
+    pitch_deg: tuple[float, float],
+    rock_s: tuple[float, float],
+    roll_deg: tuple[float, float],
+    vibration_deg: float,
+    vibration_hz: tuple[float, float],
+) -> PlanarPlan:
+    """A planar vehicle's plan with its body motion drawn from these ranges (chair, robot)."""
+    return PlanarPlan(
         heading_rad=_uniform(rng, -math.pi, math.pi),
         moves=tuple(moves),
         turns=tuple(turns),
-        pitch_per_accel_rad_s2_m=_uniform(rng, 0.2, 1.0) * DEG,
-        rock_window_s=_uniform(rng, 0.2, 0.5),
-        roll_per_lateral_accel_rad_s2_m=_uniform(rng, 0.1, 0.5) * DEG,
-        vibration_rad_s_m=_uniform(rng, 0.0, 0.05) * DEG,
-        vibration_hz=(_uniform(rng, 6.0, 15.0), _uniform(rng, 6.0, 15.0)),
+        pitch_per_accel_rad_s2_m=_uniform(rng, *pitch_deg) * DEG,
+        rock_window_s=_uniform(rng, *rock_s),
+        roll_per_lateral_accel_rad_s2_m=_uniform(rng, *roll_deg) * DEG,
+        vibration_rad_s_m=_uniform(rng, 0.0, vibration_deg) * DEG,
+        vibration_hz=(_uniform(rng, *vibration_hz), _uniform(rng, *vibration_hz)),
         vibration_phase_rad=(_uniform(rng, 0, 2 * math.pi), _uniform(rng, 0, 2 * math.pi)),
         **sway,
     )
-    return plan, feats
 
 
 def _draw_sway(rng: np.random.Generator, p: float, max_deg: float) -> tuple[dict, set[str]]:
@@ -526,17 +552,16 @@ def _draw_wheeled(rng: np.random.Generator, d: float, rest0: float) -> tuple[Pla
             break
     sway, sway_feats = _draw_sway(rng, 0.2, 0.5)
     feats |= sway_feats
-    plan = PlanarPlan(
-        heading_rad=_uniform(rng, -math.pi, math.pi),
-        moves=tuple(moves),
-        turns=tuple(turns),
-        pitch_per_accel_rad_s2_m=_uniform(rng, 0.05, 0.3) * DEG,
-        rock_window_s=_uniform(rng, 0.1, 0.3),
-        roll_per_lateral_accel_rad_s2_m=_uniform(rng, 0.05, 0.2) * DEG,
-        vibration_rad_s_m=_uniform(rng, 0.0, 0.03) * DEG,
-        vibration_hz=(_uniform(rng, 10.0, 30.0), _uniform(rng, 10.0, 30.0)),
-        vibration_phase_rad=(_uniform(rng, 0, 2 * math.pi), _uniform(rng, 0, 2 * math.pi)),
-        **sway,
+    plan = _planar_plan(
+        rng,
+        moves,
+        turns,
+        sway,
+        pitch_deg=(0.05, 0.3),
+        rock_s=(0.1, 0.3),
+        roll_deg=(0.05, 0.2),
+        vibration_deg=0.03,
+        vibration_hz=(10.0, 30.0),
     )
     return plan, feats
 
