@@ -319,6 +319,16 @@ def no_mag_correction() -> MagCorrection:
     return MagCorrection(np.zeros(3), np.eye(3), "none: the recorded field, unchanged")
 
 
+def trial_groups(data_dir: Path) -> dict[str, set[str]]:
+    """Trial name → its groups, from the data's trials.json (ValueError naming the file)."""
+    index = data_dir / "trials.json"
+    try:
+        entries = json.loads(index.read_text(encoding="utf-8"))["trials"]
+        return {k: set(v["groups"]) for k, v in entries.items()}
+    except (OSError, KeyError, TypeError, ValueError) as exc:
+        raise ValueError(f"{index}: cannot read the trial groups: {exc}") from exc
+
+
 def pooled_mag_correction(data_dir: Path) -> MagCorrection:
     """Fit sinsd's ellipsoid calibration to the pooled movement phases of the rotation trials.
 
@@ -327,11 +337,7 @@ def pooled_mag_correction(data_dir: Path) -> MagCorrection:
     """
     from sinsd.nav.magcal import MagCalError, fit_ellipsoid
 
-    index = data_dir / "trials.json"
-    try:
-        groups = {k: set(v["groups"]) for k, v in json.loads(index.read_text())["trials"].items()}
-    except (OSError, KeyError, TypeError, ValueError) as exc:
-        raise ValueError(f"{index}: cannot read the trial groups: {exc}") from exc
+    groups = trial_groups(data_dir)
     names = sorted(
         name
         for name, g in groups.items()

@@ -546,17 +546,15 @@ class Runner:
 
 def read_groups(data_dir: Path, trials: Sequence[str]) -> dict[str, str]:
     """Trial → ``undisturbed`` or ``disturbed`` from the data's trials.json."""
-    index = data_dir / "trials.json"
-    try:
-        entries = json.loads(index.read_text(encoding="utf-8"))["trials"]
-        out: dict[str, str] = {}
-        for t in trials:
-            hits = [g for g in GROUPS if g in entries[t]["groups"]]
-            if len(hits) != 1:
-                raise ValueError(f"{t} is in {hits or 'none'} of {list(GROUPS)}")
-            out[t] = hits[0]
-    except (OSError, KeyError, TypeError, ValueError) as exc:
-        raise ValueError(f"{index}: cannot read the trial groups: {exc}") from exc
+    groups = broad_eval.trial_groups(data_dir)
+    out: dict[str, str] = {}
+    for t in trials:
+        hits = [g for g in GROUPS if g in groups.get(t, ())]
+        if len(hits) != 1:
+            raise ValueError(
+                f"{data_dir / 'trials.json'}: {t} is in {hits or 'none'} of {list(GROUPS)}"
+            )
+        out[t] = hits[0]
     return out
 
 
