@@ -14,7 +14,6 @@ def _round_half_up(x: float) -> int:
     return math.floor(x + 0.5)
 
 
-
 def _vector3(value: Sequence[float] | np.ndarray, what: str) -> np.ndarray:
     arr = np.asarray(value, dtype=np.float64)
     if arr.shape != (3,):
