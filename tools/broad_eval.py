@@ -1,5 +1,5 @@
 #!/usr/bin/env python3
-"""Evaluate sinsd's attitude filter on BROAD trials against the ``ahrs`` package's filters.
+"""Evaluate sinsd's attitude filter on BROAD trials against ahrs, VQF and Fusion filters.
 
 Data: BROAD, D. Laidig, M. Caruso, A. Cereatti, T. Seel, "BROAD — A Benchmark for
 Robust Inertial Orientation Estimation", Data 6(7):72, 2021, doi:10.3390/data6070072,
@@ -23,6 +23,20 @@ inputs and scores it with the benchmark's metric (``broad_metric``):
 * ``ahrs-madgwick-b0.12``: gain 0.12, the benchmark's best common gain (TAGP) for
   its own C implementation of Madgwick's filter (dlaidig/broad,
   example_code/out/results_madgwick_average_rmse.json); not tuned for ``ahrs``.
+* ``vqf``: ``vqf.VQF(Ts)``, the full VQF (D. Laidig, T. Seel, "VQF: Highly accurate
+  IMU orientation estimation with bias estimation and magnetic disturbance
+  rejection", Information Fusion 91, 2023) with its default parameters, run causally
+  sample by sample (``VQF.updateBatch``, not ``offlineVQF``) on gyro (rad/s), specific
+  force (m/s²) and field; output ``quat9D``. It learns its own magnetic reference
+  (norm and dip) for disturbance rejection and is given none.
+* ``imufusion``: x-io Fusion AHRS (``imufusion.Ahrs``) with the library's default
+  settings (gain 0.5, gyroscope range and acceleration/magnetic rejection off)
+  except ``sample_rate`` = the trial's and ``convention`` = ENU; ``update(gyro °/s,
+  specific force in g (/9.80665), field)`` per sample, ``get_quaternion()`` after each.
+
+The methods that need packages beyond sinsd's own dependencies (``ahrs``, ``vqf``,
+``imufusion``: the ``dev`` extra) import them when they run; a missing package fails
+that method's tasks with an error naming the package and the others still run.
 
 ``ahrs`` conventions, checked against the truth on the trials' initial rests and
 movement phases and then fixed here (no per-trial fitting): both filters return
@@ -35,6 +49,17 @@ own acc/mag initialisation, given the input it expects. Madgwick's earth frame i
 north-west-up (x = horizontal magnetic north, z = up) and its default initial
 attitude from ``ecompass(frame='NED')`` matches that frame; its output is rotated
 into ENU by +90° about z.
+
+VQF and Fusion conventions, checked the same way on all trials (initial rest and
+movement) and fixed here: VQF's ``quat9D`` maps sensor → earth with z up, x east and
+y north (its heading correction turns the horizontal field onto +y: the disagreement
+angle is ``atan2(m_E,x, m_E,y) − δ``), i.e. sensor → ENU with magnetic north as
+the truth has it, so it is scored unrotated; rotating it by ±90° about up gives
+about 90° errors at rest. Fusion's ``get_quaternion()`` is ``[w, x, y, z]`` sensor →
+earth in its settings' convention; with ``CONVENTION_ENU`` it is scored unrotated
+(its default NWU would need the +90° of Madgwick). imufusion 1.3.3's ``AhrsSettings``
+constructor ignores a ``convention`` argument (it stays NWU), so the fields are
+assigned after construction and read back before use.
 
 Magnetometer calibration (``--magcal``): the BROAD field data turn out to be
 nearly calibrated already (|m| spread about 1 µT, 2 %, on the rotation trials,
@@ -52,6 +77,7 @@ Run from the repository root, e.g.::
 
     python tools/broad_eval.py --markdown broad.md
     python tools/broad_eval.py --trials '0*' --methods sinsd,ahrs-madgwick
+    python tools/broad_eval.py --methods vqf,imufusion,sinsd --jobs 2
 """
 
 from __future__ import annotations
@@ -59,6 +85,7 @@ from __future__ import annotations
 import argparse
 import csv
 import fnmatch
+import importlib
 import json
 import math
 import os
@@ -73,6 +100,7 @@ from pathlib import Path
 
 import numpy as np
 
+from sinsd.conventions import G0_M_S2
 from sinsd.nav import quat
 from sinsd.nav.gating import dip_angle_rad
 from sinsd.recording import POSE_HEADER, SENSOR_HEADER
@@ -272,6 +300,66 @@ def ahrs_madgwick_enu(
     return quat.mul(Q_ENU_NWU, np.asarray(madgwick.Q))
 
 
+def import_optional(module: str, method: str):
+    """Import ``module`` for ``method``; RuntimeError naming both if it is not installed."""
+    try:
+        return importlib.import_module(module)
+    except ModuleNotFoundError as exc:
+        if exc.name != module:
+            raise
+        raise RuntimeError(
+            f"method {method!r} needs the {module!r} package, which is not installed "
+            f"(pip install {module}, or sinsd's dev extra)"
+        ) from exc
+
+
+def vqf_enu(trial: BroadTrial, mag_s_uT: np.ndarray) -> np.ndarray:
+    """VQF (9D, default parameters, causal), sensor → ENU quaternions (N, 4).
+
+    ``VQF.updateBatch`` runs the online filter over the samples in order (each
+    output depends only on the samples up to it); its ``quat9D`` is already
+    sensor → ENU (module doc).
+    """
+    vqf = import_optional("vqf", "vqf")
+    f = vqf.VQF(1.0 / trial.rate_hz)
+    out = f.updateBatch(
+        np.ascontiguousarray(trial.omega_s_rad_s, dtype=float),
+        np.ascontiguousarray(trial.f_s_m_s2, dtype=float),
+        np.ascontiguousarray(mag_s_uT, dtype=float),
+    )
+    return np.asarray(out["quat9D"], dtype=float)
+
+
+def imufusion_enu(trial: BroadTrial, mag_s_uT: np.ndarray) -> np.ndarray:
+    """x-io Fusion AHRS, default settings, ENU convention; sensor → ENU quaternions (N, 4)."""
+    imufusion = import_optional("imufusion", "imufusion")
+    if not hasattr(imufusion, "AhrsSettings"):
+        raise RuntimeError(
+            "method 'imufusion' uses the imufusion >= 1.3.3 API (AhrsSettings); "
+            f"the installed module {imufusion.__file__} lacks it"
+        )
+    settings = imufusion.AhrsSettings()  # the library's defaults
+    settings.sample_rate = trial.rate_hz
+    settings.convention = imufusion.CONVENTION_ENU
+    if settings.convention != imufusion.CONVENTION_ENU or not math.isclose(
+        settings.sample_rate, trial.rate_hz, rel_tol=1e-6
+    ):
+        raise RuntimeError(
+            f"imufusion did not take the settings: convention {settings.convention}, "
+            f"sample rate {settings.sample_rate} Hz"
+        )
+    ahrs = imufusion.Ahrs()
+    ahrs.set_settings(settings)
+    gyr_deg_s = np.degrees(trial.omega_s_rad_s)
+    acc_g = trial.f_s_m_s2 / G0_M_S2
+    mag = np.asarray(mag_s_uT, dtype=float)
+    q = np.empty((trial.samples, 4))
+    for i in range(trial.samples):
+        ahrs.update(gyr_deg_s[i], acc_g[i], mag[i])
+        q[i] = ahrs.get_quaternion()
+    return q
+
+
 def sinsd_replay_enu(
     trial: BroadTrial,
     mag_s_uT: np.ndarray,
@@ -373,6 +461,8 @@ METHODS: dict[str, str] = {
     "ahrs-ekf-restref": "ahrs EKF, frame ENU, magnetic_ref = dip over the initial rest",
     "ahrs-madgwick": "ahrs Madgwick MARG, default gain 0.041",
     "ahrs-madgwick-b0.12": "ahrs Madgwick MARG, gain 0.12 (BROAD TAGP of its C Madgwick)",
+    "vqf": "VQF 9D (vqf.VQF), default parameters, causal (updateBatch)",
+    "imufusion": "x-io Fusion AHRS (imufusion), default settings, ENU convention",
 }
 
 
@@ -394,6 +484,8 @@ def _estimate(
         "ahrs-ekf-restref": lambda: ahrs_ekf_enu(trial, mag, initial_rest_dip_deg(trial, mag)),
         "ahrs-madgwick": lambda: ahrs_madgwick_enu(trial, mag),
         "ahrs-madgwick-b0.12": lambda: ahrs_madgwick_enu(trial, mag, BROAD_TAGP_MADGWICK_GAIN),
+        "vqf": lambda: vqf_enu(trial, mag),
+        "imufusion": lambda: imufusion_enu(trial, mag),
     }
     return runners[method]()
 
@@ -480,7 +572,7 @@ def markdown_report(
 
 def _parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
     p = argparse.ArgumentParser(
-        description="Evaluate sinsd's attitude filter and ahrs baselines on BROAD trials.",
+        description="Evaluate sinsd's attitude filter and baseline AHRS filters on BROAD trials.",
     )
     p.add_argument(
         "--data-dir",
