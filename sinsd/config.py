@@ -37,6 +37,7 @@ from sinsd.conventions import DEFAULT_ENDPOINT
 from sinsd.nav.attitude_ekf import ArticleEkfParams
 from sinsd.nav.dead_reckoning import DR_PROFILES, PROFILE_KEYS, DeadReckoningParams
 from sinsd.nav.drift import DriftParams
+from sinsd.nav.eskf import VEHICLE_KEYS, VEHICLE_KINDS, EskfParams
 from sinsd.nav.gating import GatingParams
 from sinsd.nav.magcal import MagCalibration
 from sinsd.nav.mounting import MountingError
@@ -463,6 +464,14 @@ class Presets:
         "pushed chair or a slow wheeled robot on a floor)",
     )
 
+    kind: str = param(
+        "generic",
+        choices=tuple(VEHICLE_KINDS),
+        doc="presets the keys marked 'kind' that are left unset (filter = eskf): generic "
+        "(no constraint), handheld (stays within reach), chair (planar), wheeled (planar, "
+        "no sideways slip)",
+    )
+
     def __post_init__(self) -> None:
         validate(self)
 
@@ -525,6 +534,17 @@ SECTIONS: Mapping[str, tuple[_Part, ...]] = MappingProxyType(
             _Part(ArticleEkfParams, "navigation.ekf"),
             _Part(WahbaParams, "navigation.wahba"),
         ),
+        "eskf": (
+            _Part(
+                EskfParams,
+                "navigation.eskf",
+                only=tuple(f for f in EskfParams.__dataclass_fields__ if f not in VEHICLE_KEYS),
+            ),
+        ),
+        "vehicle": (
+            _Part(Presets, "presets", only=("kind",)),
+            _Part(EskfParams, "navigation.eskf", only=VEHICLE_KEYS),
+        ),
         "gating": (_Part(GatingParams, "navigation.gating"),),
         "imu": (_Part(NavigatorParams, _NAV, only=("C_bs_imu",), rename={"C_bs_imu": "mounting"}),),
         "magnetometer": (
@@ -555,6 +575,8 @@ SECTION_DOCS: Mapping[str, str] = MappingProxyType(
     {
         "navigation": "Frames and the initial static alignment.",
         "attitude": "The attitude filter (the article's EKF) and its observation.",
+        "eskf": "The error-state filter (attitude filter = eskf): noise model and tests.",
+        "vehicle": "What the vehicle cannot do, as measurements of the error-state filter.",
         "gating": "Loose coupling: when the accelerometer and the magnetometer are used.",
         "imu": "The ADIS16470's mounting.",
         "magnetometer": "The RM3100's mounting and calibration.",
@@ -717,6 +739,9 @@ def from_mapping(
             if (where, name) in _BY_FIELD:
                 values.setdefault(where, {}).setdefault(name, v)
     assert set(DR_PROFILES[profile]) <= set(PROFILE_KEYS)
+    kind = values.get("presets", {}).get("kind", Presets().kind)
+    for name, v in VEHICLE_KINDS[kind].items():
+        values.setdefault("navigation.eskf", {}).setdefault(name, v)
     cfg = _build(Config, "", values, source)
     cal = cfg.presets.calibration
     if cal:
@@ -863,6 +888,13 @@ def example_toml(set_keys: Mapping[str, Any] = SERVICE_EXAMPLE) -> str:
                     if key.field in v
                 )
                 doc += f" (profile; {presets})" if presets else " (profile)"
+            if key.part.cls is EskfParams and key.field in VEHICLE_KEYS:
+                kinds = ", ".join(
+                    f"{k}: {_toml_value(_show(key, v[key.field]))}"
+                    for k, v in VEHICLE_KINDS.items()
+                    if key.field in v
+                )
+                doc += f" (kind; {kinds})" if kinds else ""
             lines.append(assign)
             lines += wrap.wrap(doc)
     return "\n".join(lines) + "\n"

@@ -11,6 +11,7 @@ from sinsd.nav import quat
 from sinsd.nav.attitude_ekf import ArticleEkf, ArticleEkfParams
 from sinsd.nav.dead_reckoning import DeadReckoningParams
 from sinsd.nav.drift import DriftParams
+from sinsd.nav.eskf import EskfParams
 from sinsd.nav.gating import GatingParams
 from sinsd.nav.magcal import MagCalibration
 from sinsd.nav.navigator import Navigator, NavigatorParams
@@ -162,6 +163,7 @@ def _reachable(cls, where=""):
 PARAMETER_CLASSES = {
     NavigatorParams,
     ArticleEkfParams,
+    EskfParams,
     GatingParams,
     WahbaParams,
     DeadReckoningParams,
@@ -300,3 +302,16 @@ def test_the_document_round_trips(given):
                 assert shown == pytest.approx(value, rel=1e-12), f"{section}.{name}"
             else:
                 assert shown == value, f"{section}.{name}"
+
+
+def test_vehicle_kind_presets_the_constraints_it_does_not_override():
+    wheeled = config.from_mapping({"vehicle": {"kind": "wheeled"}}).navigation.eskf
+    assert wheeled.planar and wheeled.nonholonomic
+    chair = config.from_mapping({"vehicle": {"kind": "chair", "planar": False}}).navigation.eskf
+    assert not chair.planar and not chair.nonholonomic
+    hand = config.from_mapping({"vehicle": {"kind": "handheld"}}).navigation.eskf
+    assert hand.speed_sigma_m_s == 0.5
+    generic = config.load(None).navigation.eskf
+    assert not generic.planar and generic.speed_sigma_m_s is None
+    with pytest.raises(config.ConfigError, match="kind"):
+        config.from_mapping({"vehicle": {"kind": "boat"}})

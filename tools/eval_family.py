@@ -8,7 +8,8 @@ rotations), rendered by ``render`` and fed, in the order the samples reach the
 reader, through ``Pipeline(Navigator(params), sink)``. The parameters are the
 configuration file's (``--config``; the defaults without one) with the run's
 mountings and the magnetometer's ideal calibration put in, so that calibration is not
-what is measured.
+what is measured, and ``[vehicle] kind`` set to the scenario's (chair, wheeled,
+handheld; generic for tumbles) unless the file sets it.
 
 Per run, from the end of the initial alignment (dead reckoning starts at zero there,
 so the truth is taken relative to its position then):
@@ -100,9 +101,21 @@ class _Collect:
         self.k = k + 1
 
 
-@lru_cache(maxsize=4)
-def _base_params(config_path: str | None) -> NavigatorParams:
-    params = config.load(config_path).navigation
+VEHICLE_OF: dict[str, str] = {
+    "chair": "chair",
+    "wheeled": "wheeled",
+    "handheld": "handheld",
+    "tumble": "generic",
+}
+"""``[vehicle] kind`` for each scenario kind, unless the configuration sets it."""
+
+
+@lru_cache(maxsize=16)
+def _base_params(config_path: str | None, scenario_kind: str = "generic") -> NavigatorParams:
+    cfg = config.load(config_path)
+    if "kind" not in cfg.document.get("vehicle", {}):
+        cfg = config.override(cfg, "vehicle.kind", VEHICLE_OF.get(scenario_kind, "generic"))
+    params = cfg.navigation
     if params.frame != "enu":
         raise SystemExit(
             f"{config_path}: [navigation] frame = {params.frame!r}; the family's truth is ENU "
@@ -186,7 +199,7 @@ def evaluate_seed(seed: int, config_path: str | None) -> dict[str, object]:
     spec = draw(seed)
     run = render(spec)
     t1 = time.perf_counter()
-    out = navigate(run, run_params(_base_params(config_path), spec))
+    out = navigate(run, run_params(_base_params(config_path, spec.kind), spec))
     rec = metrics(run, out)
     rec["render_s"] = t1 - t0
     rec["navigate_s"] = time.perf_counter() - t1

@@ -41,6 +41,7 @@ from sinsd.conventions import NAV_FRAMES
 from sinsd.nav import mounting, quat
 from sinsd.nav.attitude_ekf import ArticleEkf, ArticleEkfParams
 from sinsd.nav.dead_reckoning import DeadReckoning, DeadReckoningParams
+from sinsd.nav.eskf import ErrorStateFilter, EskfParams
 from sinsd.nav.gating import GatingParams, SensorGating, dip_angle_rad
 from sinsd.nav.wahba import GaussNewtonWahba, WahbaParams, solve_svd
 from sinsd.params import ParamError, param, validate
@@ -50,8 +51,10 @@ _EYE3 = np.eye(3)
 _EYE3.flags.writeable = False
 
 
-FILTERS = {"article": ArticleEkf}
-"""Attitude filters by ``[attitude] filter`` name; each has initialise/predict/update."""
+FILTERS = ("article", "eskf")
+"""Estimators by ``[attitude] filter`` name: ``article`` (``nav.attitude_ekf`` for the
+attitude, ``nav.dead_reckoning`` for velocity and position) or ``eskf``
+(``nav.eskf``: attitude, velocity, position and both IMU biases in one filter)."""
 
 
 @dataclass(frozen=True, slots=True, eq=False)
@@ -64,7 +67,12 @@ class NavigatorParams:
         doc="nav frame: enu (REP-103, north = magnetic north), ned, or initial (the body "
         "frame at the end of the initial rest)",
     )
-    filter: str = param("article", choices=tuple(FILTERS), doc="attitude estimator")
+    filter: str = param(
+        "article",
+        choices=FILTERS,
+        doc="estimator: article (the article's attitude EKF, gates and dead-reckoning "
+        "rules) or eskf (one error-state filter over attitude, velocity, position and biases)",
+    )
     C_bs_imu: np.ndarray = param(
         factory=lambda: _EYE3,
         parse=mounting.parse,
@@ -119,6 +127,7 @@ class NavigatorParams:
         10.0, unit="s", gt=0, doc="an IMU input gap this long restarts the initial alignment"
     )
     ekf: ArticleEkfParams = field(default_factory=ArticleEkfParams)
+    eskf: EskfParams = field(default_factory=EskfParams)
     gating: GatingParams = field(default_factory=GatingParams)
     wahba: WahbaParams = field(default_factory=WahbaParams)
     dead_reckoning: DeadReckoningParams = field(default_factory=DeadReckoningParams)
@@ -185,7 +194,11 @@ class Navigator:
         self.params = params
         self.counters = NavCounters()
         self.solution = NavSolution(frame=params.frame)
-        self.filter = FILTERS[params.filter](params.ekf)
+        self.filter = ArticleEkf(params.ekf)
+        self._eskf = params.filter == "eskf"
+        self.ins = ErrorStateFilter(params.eskf)
+        """The error-state filter (``filter = "eskf"``)."""
+        self._ins_invalid = False
         self._C_bs_imu = np.array(params.C_bs_imu, dtype=float)
         self._C_bs_mag = np.array(params.C_bs_mag, dtype=float)
         self._hard_iron = np.array(params.mag_hard_iron_uT, dtype=float)
@@ -212,7 +225,8 @@ class Navigator:
         self._realign_gap_ns = round(params.realign_gap_s * 1e9)
         self._t_prev_ns = -1
         self._nominal_dt_s = 0.0
-        self._dr = params.dead_reckoning.enabled
+        # The eskf needs the rest detector whether or not the article's dead reckoning is on.
+        self._dr = params.dead_reckoning.enabled or self._eskf
         self.dr = DeadReckoning(params.dead_reckoning)
         """Dead reckoning: velocity, position, rest detection, rules, drift."""
         self.gating: SensorGating | None = None
@@ -229,7 +243,8 @@ class Navigator:
 
     @property
     def gyro_bias_b_rad_s(self) -> np.ndarray:
-        return self._gyro_bias
+        """The gyro bias in use, body axes, rad/s."""
+        return self.ins.b_g if self._eskf else self._gyro_bias
 
     def reset(self) -> None:
         """Start over: redo the initial alignment (position will restart at zero)."""
@@ -399,6 +414,22 @@ class Navigator:
         dip0 = dip_angle_rad(f_mean, m_mean) if has_mag else 0.0
         self.gating = SensorGating(p.gating, g, float(np.linalg.norm(m_mean)), dip0)
         self.filter.initialise(q0, np.zeros(3), gyro_var)
+        if self._eskf:
+            self.ins.initialise(
+                q0,
+                f_mean,
+                self._up_n,
+                self._horiz_n,
+                self._gyro_bias,
+                gyro_var,
+                f_var,
+                self._nominal_dt_s,
+                self._acc_f.n,
+                float(np.linalg.norm(m_mean)) if has_mag else 0.0,
+                dip0,
+                float(np.sum(m_var)),
+            )
+            self._ins_invalid = False
         # Observation noise: rest AC RMS² mapped to angles, floored (see ArticleEkfParams).
         e = p.ekf
         tilt_var = max(e.obs_tilt_sigma_rad**2, float(np.sum(f_var)) * (2.0 / 3.0) / (g * g))
@@ -430,6 +461,8 @@ class Navigator:
     # -- navigation -------------------------------------------------------------------
 
     def _nav_step(self, t_ns: int, dt_s: float) -> NavSolution:
+        if self._eskf:
+            return self._ins_step(t_ns, dt_s)
         p, c, sol = self.params, self.counters, self.solution
         gating, wahba, filt = self.gating, self.wahba, self.filter
         flags = NavFlags.ALIGNED
@@ -526,6 +559,65 @@ class Navigator:
                 sol.v_n_m_s,
                 sol.p_var_m2,
             )
+        sol.flags = flags
+        return sol
+
+    def _ins_step(self, t_ns: int, dt_s: float) -> NavSolution:
+        """One step of the error-state filter: predict, rest, gravity, field, vehicle."""
+        p, c, sol, ins, dr = self.params, self.counters, self.solution, self.ins, self.dr
+        flags = NavFlags.ALIGNED
+        if dt_s <= 0.0:
+            dt_s = self._nominal_dt_s
+        if self._missed:
+            flags |= NavFlags.MISSED_INPUT
+        if self._det_t_ns != t_ns:
+            self._det_t_ns = t_ns
+            dr.detect(t_ns, self._omega_b, self._f_b)
+        ins.predict(dt_s, self._omega_b, self._f_b)
+        if dt_s > p.max_gap_s:
+            c.gaps_bridged += 1
+            ins.bridge_gap(dt_s)
+            self._ins_invalid = True
+        at_rest = False
+        if dr.at_rest:
+            at_rest = ins.update_rest(self._omega_b)
+            if at_rest:
+                flags |= NavFlags.AT_REST | NavFlags.ZUPT
+                self._ins_invalid = False
+        # The field sample is carried forward with the bias-corrected rate.
+        self._omega_b[:] = ins.omega_b
+        if ins.update_gravity(dt_s, at_rest):
+            flags |= NavFlags.ACC_USED
+        else:
+            c.acc_rejected += 1
+            flags |= NavFlags.ACC_REJECTED | NavFlags.ACC_USED
+        if self._mag_pending:
+            age_ns = t_ns - self._mag_t_ns
+            if age_ns >= 0:
+                self._mag_pending = False
+                if age_ns > self._age_limit_ns:
+                    c.mag_stale += 1
+                elif self._mag_enabled:
+                    self._mag_forward(age_ns * 1e-9)
+                    used = ins.update_mag(t_ns, self._m_b)
+                    if used >= 0:
+                        c.mag_applied += 1
+                        flags |= NavFlags.MAG_USED
+                    if used <= 0:
+                        c.mag_rejected += 1
+                        flags |= NavFlags.MAG_REJECTED
+        if t_ns - self._mag_t_ns > self._age_limit_ns and self._mag_enabled:
+            flags |= NavFlags.MAG_STALE
+        if not at_rest:
+            ins.update_constraints(dt_s)
+        if self._ins_invalid:
+            flags |= NavFlags.DR_INVALID
+        quat.positive(ins.q_nb, out=sol.q_nb)
+        sol.omega_b_rad_s[:] = ins.omega_b
+        ins.attitude_variance_n(sol.att_var_rad2)
+        sol.v_n_m_s[:] = ins.v_n
+        sol.p_n_m[:] = ins.p_n
+        ins.position_variance_n(sol.p_var_m2)
         sol.flags = flags
         return sol
 

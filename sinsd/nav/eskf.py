@@ -1,0 +1,771 @@
+"""Error-state (multiplicative) Kalman filter: attitude, velocity, position, IMU biases.
+
+Nominal state: ``q_nb``, ``v_n`` (m/s), ``p_n`` (m), gyro bias ``b_g`` (rad/s) and
+accelerometer bias ``b_a`` (m/s²), both body axes. Error state (15):
+``δx = [δθ_n, δv_n, δp_n, δb_g, δb_a]`` with ``q_true = exp(δθ_n) ⊗ q̂`` (the
+attitude error about the nav axes) and ``b_true = b̂ + δb``. With ω̂ = ω_m − b̂_g,
+f̂ = f_m − b̂_a and ``u_n`` the rest specific force (gravity reversed)::
+
+    δθ̇ = −C δb_g − C n_g
+    δv̇ = −[C f̂]× δθ − C δb_a − C n_a
+    δṗ = δv,   δḃ_g = n_bg,   δḃ_a = n_ba
+
+The nominal state is integrated at every IMU sample (quaternion by the exact
+exponential of the mean rate over the interval, velocity and position by the
+trapezoid); the covariance by ``Φ = I + A·dt``. Measurements, each followed by
+injection into the nominal state and a reset of δx:
+
+- gravity: ``f̂ ≈ Cᵀ u_n`` with a noise that grows with the dynamics the filter
+  itself sees (its estimate of linear acceleration, low-passed), scaled by the
+  disturbance's correlation time over the sample period so the trust put in the
+  accelerometer per second does not depend on the IMU rate;
+- field heading: the angle between the horizontal projection of ``C m_b`` and the
+  reference direction, H = [u_nᵀ/|u_n| 0 …]; a disturbed field (norm and dip against
+  a reference learned online, χ² test) is not used, a lasting change is re-learned;
+- rest (from ``nav.stationary``) confirmed by the zero-velocity innovation's χ² test,
+  then zero velocity and zero angular rate as measurements;
+- vehicle pseudo-measurements: no vertical velocity (planar), no lateral and vertical
+  body velocity (non-holonomic), and a zero-mean speed of known spread (handheld).
+
+Every innovation gets a χ² test at ``gate_probability``; a failed one is not thrown
+away but down-weighted (R scaled until it passes), so no sensor is shut out for
+long while it still carries information. Nothing is allocated per step.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from statistics import NormalDist
+
+import numpy as np
+from numpy.linalg import _umath_linalg as _lapack  # gufuncs that accept out=
+
+from sinsd.conventions import DEG
+from sinsd.nav import quat
+from sinsd.params import param, validate
+
+TH, VEL, POS, BG, BA = (slice(3 * i, 3 * i + 3) for i in range(5))
+"""Error-state slots: attitude (nav axes), velocity, position, gyro bias, accel bias."""
+N_ERR = 15
+
+
+def chi2_quantile(p: float, k: int) -> float:
+    """The p-quantile of χ² with k degrees of freedom (Wilson–Hilferty, < 3 % off for k ≥ 1)."""
+    z = NormalDist().inv_cdf(p)
+    c = 2.0 / (9.0 * k)
+    return k * (1.0 - c + z * math.sqrt(c)) ** 3
+
+
+@dataclass(frozen=True, slots=True)
+class EskfParams:
+    """Noise model and measurement settings of the error-state filter, SI units.
+
+    Sensor white noise comes from the initial rest (its per-sample variance × the
+    sample period: a density, so every rate gets the same filter); the figures here
+    are what the rest cannot show.
+    """
+
+    gyro_bias_walk_rad_s: float = param(
+        2e-5,
+        unit="rad/s/√s",
+        gt=0,
+        doc="gyro bias random walk (drives how fast the bias estimate may move)",
+    )
+    acc_bias_walk_m_s3: float = param(
+        2e-4, unit="m/s²/√s", gt=0, doc="accelerometer bias random walk"
+    )
+    gyro_bias_sigma_rad_s: float = param(
+        0.05 * DEG,
+        unit="rad/s",
+        gt=0,
+        doc="gyro bias uncertainty after the initial rest, beyond its noise-limited mean",
+    )
+    acc_bias_sigma_m_s2: float = param(
+        0.04,
+        unit="m/s²",
+        gt=0,
+        doc="accelerometer turn-on bias 1σ (ADIS16470: ±4 mg over temperature)",
+    )
+    gravity_m_s2: float | None = param(
+        None,
+        unit="m/s²",
+        gt=0,
+        doc="local gravity (9.78–9.83 over the Earth; 9.80665 standard): the initial rest's "
+        "|f| minus it is the vertical accelerometer bias; unset: |f| at the initial rest "
+        "(that bias then stays in the gravity estimate)",
+    )
+    gyro_noise_floor_rad_s_rthz: float = param(
+        1e-4,
+        unit="rad/s/√Hz",
+        gt=0,
+        doc="lowest gyro white-noise density assumed (ADIS16470 ARW 0.34 °/√h ≈ 1e-4)",
+    )
+    acc_noise_floor_m_s2_rthz: float = param(
+        1e-3,
+        unit="m/s²/√Hz",
+        gt=0,
+        doc="lowest accelerometer white-noise density assumed (ADIS16470 ≈ 1e-3)",
+    )
+    gyro_rate_error: float = param(
+        0.01,
+        unit="1/√Hz",
+        ge=0,
+        doc="relative angular-rate error the model lacks (scale factor, misalignment, "
+        "g-sensitivity): attitude variance grows by (this·|ω|)² per second",
+    )
+    acc_rate_error: float = param(
+        0.01,
+        unit="1/√Hz",
+        ge=0,
+        doc="relative specific-force error the model lacks (scale factor, misalignment): "
+        "velocity variance grows by (this·|a|)² per second",
+    )
+    acc_dyn_floor_m_s2: float = param(
+        0.1,
+        unit="m/s²",
+        ge=0,
+        doc="linear acceleration always assumed while moving (what the filter cannot see)",
+    )
+    acc_dyn_weight: float = param(
+        3.0,
+        ge=0,
+        doc="weight of the measured dynamics (| |f| − g |², per axis) in the gravity "
+        "measurement's noise; 3: the vertical part taken for all three axes",
+    )
+    acc_dyn_tau_s: float = param(
+        1.0,
+        unit="s",
+        gt=0,
+        doc="correlation time of linear acceleration: sets how much a gravity "
+        "measurement is worth per second, and the low-pass of the estimated dynamics",
+    )
+    mag_heading_sigma_rad: float = param(
+        2.0 * DEG,
+        unit="rad",
+        gt=0,
+        doc="heading error of a calibrated, undisturbed field (calibration, inhomogeneity)",
+    )
+    mag_tau_s: float = param(
+        1.0, unit="s", gt=0, doc="correlation time of the field's heading error"
+    )
+    mag_norm_sigma: float = param(
+        0.03, gt=0, doc="relative spread of |m| about its reference when undisturbed"
+    )
+    mag_dip_sigma_rad: float = param(
+        2.0 * DEG, unit="rad", gt=0, doc="spread of the dip angle about its reference"
+    )
+    mag_ref_tau_s: float = param(
+        30.0, unit="s", gt=0, doc="time constant of the field reference (norm, dip) learning"
+    )
+    mag_relearn_s: float = param(
+        20.0,
+        unit="s",
+        gt=0,
+        doc="a disturbed field that stays consistent with itself this long becomes the "
+        "new reference",
+    )
+    zupt_sigma_m_s: float = param(
+        0.005, unit="m/s", gt=0, doc="velocity at a rest (sway, vibration), 1σ"
+    )
+    zaru_sigma_rad_s: float = param(
+        0.1 * DEG, unit="rad/s", gt=0, doc="angular rate at a rest beyond gyro noise, 1σ"
+    )
+    planar: bool = param(False, doc="pseudo-measurement: no vertical velocity")
+    nonholonomic: bool = param(
+        False, doc="pseudo-measurement: no lateral and vertical body velocity (wheels)"
+    )
+    constraint_sigma_m_s: float = param(
+        0.02,
+        unit="m/s",
+        gt=0,
+        doc="spread of the velocity the planar and non-holonomic constraints say is zero",
+    )
+    constraint_tau_s: float = param(
+        0.5, unit="s", gt=0, doc="correlation time of that velocity (bumps, body roll)"
+    )
+    speed_sigma_m_s: float | None = param(
+        None,
+        unit="m/s",
+        gt=0,
+        doc="zero-mean velocity of this spread (handheld: the device does not travel); "
+        "unset: no speed constraint",
+    )
+    speed_tau_s: float = param(2.0, unit="s", gt=0, doc="correlation time of that velocity")
+    gate_probability: float = param(
+        0.999,
+        gt=0.5,
+        le=0.999999,
+        doc="χ² innovation test: an innovation less likely than this is down-weighted",
+    )
+    rest_probability: float = param(
+        0.99,
+        gt=0.5,
+        le=0.999999,
+        doc="χ² test of the zero-velocity hypothesis: a rest the filter's velocity "
+        "contradicts at this level is not used",
+    )
+
+    def __post_init__(self) -> None:
+        validate(self)
+
+
+VEHICLE_KEYS = (
+    "planar",
+    "nonholonomic",
+    "constraint_sigma_m_s",
+    "constraint_tau_s",
+    "speed_sigma_m_s",
+    "speed_tau_s",
+)
+"""The filter's fields that describe the vehicle (the ``[vehicle]`` section)."""
+
+VEHICLE_KINDS: dict[str, dict[str, bool | float]] = {
+    "generic": {},
+    "handheld": {"speed_sigma_m_s": 0.5},
+    "chair": {"planar": True},
+    "wheeled": {"planar": True, "nonholonomic": True},
+}
+"""What ``[vehicle] kind`` presets over the defaults (keys left unset): ``generic`` no
+constraint; ``handheld`` a device that stays within arm's reach (zero-mean velocity,
+0.5 m/s); ``chair`` a pushed chair on a floor (no vertical velocity; casters turn it
+any way); ``wheeled`` a robot on wheels that do not slip sideways (planar and
+non-holonomic, the IMU near the wheel axle)."""
+
+
+def _dot(a: np.ndarray, b: np.ndarray) -> float:
+    """a · b of two 3-vectors as a float (``a @ b`` allocates a scalar array)."""
+    return float(a[0]) * float(b[0]) + float(a[1]) * float(b[1]) + float(a[2]) * float(b[2])
+
+
+def _skew(v: np.ndarray, out: np.ndarray) -> None:
+    """[v]× into a 3×3 view."""
+    x, y, z = float(v[0]), float(v[1]), float(v[2])
+    out[0, 0] = out[1, 1] = out[2, 2] = 0.0
+    out[0, 1], out[0, 2] = -z, y
+    out[1, 0], out[1, 2] = z, -x
+    out[2, 0], out[2, 1] = -y, x
+
+
+class _Meas:
+    """Work buffers of an m-dimensional measurement: H (m×15), y, R and the gain."""
+
+    __slots__ = ("H", "K", "KS", "PHt", "R", "S", "Sinv", "dx", "m", "y", "ySinv")
+
+    def __init__(self, m: int) -> None:
+        self.m = m
+        self.H = np.zeros((m, N_ERR))
+        self.y = np.zeros(m)
+        self.R = np.zeros((m, m))
+        self.PHt = np.zeros((N_ERR, m))
+        self.S = np.zeros((m, m))
+        self.Sinv = np.zeros((m, m))
+        self.K = np.zeros((N_ERR, m))
+        self.KS = np.zeros((N_ERR, N_ERR))
+        self.dx = np.zeros(N_ERR)
+        self.ySinv = np.zeros(m)
+
+
+@dataclass(slots=True)
+class EskfCounters:
+    """What the filter's measurements did since start."""
+
+    acc_used: int = 0
+    acc_downweighted: int = 0
+    mag_used: int = 0
+    mag_downweighted: int = 0
+    mag_disturbed: int = 0
+    mag_relearned: int = 0
+    zupt: int = 0
+    rest_refused: int = 0
+    """Rests the detector proposed and the filter's velocity contradicted."""
+
+
+class ErrorStateFilter:
+    """The filter of the module docstring; ``initialise`` after the alignment."""
+
+    def __init__(self, params: EskfParams) -> None:
+        self.params = params
+        p = params
+        self.counters = EskfCounters()
+        self.q_nb = quat.IDENTITY.copy()
+        self.v_n = np.zeros(3)
+        self.p_n = np.zeros(3)
+        self.b_g = np.zeros(3)
+        self.b_a = np.zeros(3)
+        self.omega_b = np.zeros(3)
+        """Bias-corrected angular rate of the last step, body axes, rad/s."""
+        self.a_n = np.zeros(3)
+        """Estimated linear acceleration of the last step, nav axes, m/s²."""
+        self.P = np.zeros((N_ERR, N_ERR))
+        self.u_n = np.array([0.0, 0.0, 1.0])
+        """Rest specific force in the nav frame (gravity reversed), m/s²."""
+        self.up_n = np.array([0.0, 0.0, 1.0])
+        self.north_n = np.array([0.0, 1.0, 0.0])
+        """Unit horizontal direction of the reference field."""
+        self.g = 1.0
+        # Coefficients.
+        self._gate = {m: chi2_quantile(p.gate_probability, m) for m in (1, 2, 3)}
+        self._rest_gate = chi2_quantile(p.rest_probability, 3)
+        self._mag_gate = chi2_quantile(p.gate_probability, 2)
+        self._q_gyro = p.gyro_noise_floor_rad_s_rthz**2
+        self._q_acc = p.acc_noise_floor_m_s2_rthz**2
+        self._r_acc = 0.0
+        self._r_gyro = 0.0
+        # Field reference.
+        self.mag_norm_ref = 0.0
+        self.mag_dip_ref = 0.0
+        self.mag_r_white = 0.0
+        self._cand_norm = 0.0
+        self._cand_dip = 0.0
+        self._cand_s = 0.0
+        self._t_mag_prev_ns = -1
+        self._dyn2 = 0.0
+        # Buffers.
+        self._Phi = np.eye(N_ERR)
+        self._tmp = np.zeros((N_ERR, N_ERR))
+        self._C = np.eye(3)
+        self._Ct = self._C.T
+        self._Cf = np.zeros(3)
+        self._a_prev = np.zeros(3)
+        self._v_prev = np.zeros(3)
+        self._p_prev = np.zeros(3)
+        self._dq = np.zeros(4)
+        self._qt = np.zeros(4)
+        self._w = np.zeros(3)
+        self._f = np.zeros(3)
+        """This step's bias-corrected specific force f̂, body axes."""
+        self._f_m = np.zeros(3)
+        self._h3 = np.zeros(3)
+        self._m_n = np.zeros(3)
+        self._v_b = np.zeros(3)
+        self._sk = np.zeros((3, 3))
+        self._m1, self._m2, self._m3 = _Meas(1), _Meas(2), _Meas(3)
+        self._Qd = np.zeros(N_ERR)
+        self._half = np.full((), 0.5)
+        self._k = np.zeros(())
+        """A scalar operand (a Python float would become a new 0-d array per call)."""
+
+    # -- set-up ------------------------------------------------------------------
+
+    def initialise(
+        self,
+        q_nb: np.ndarray,
+        f_rest_b: np.ndarray,
+        up_n: np.ndarray,
+        north_n: np.ndarray,
+        gyro_bias_b: np.ndarray,
+        gyro_var: np.ndarray,
+        f_var: np.ndarray,
+        dt_s: float,
+        n_rest: int,
+        mag_norm_uT: float = 0.0,
+        mag_dip_rad: float = 0.0,
+        mag_var: float = 0.0,
+    ) -> None:
+        """Start at rest with the alignment's attitude, gravity and noise.
+
+        ``f_rest_b`` is the rest's mean specific force (body axes), ``up_n`` the nav
+        frame's unit vertical, ``north_n`` the reference field's unit horizontal;
+        ``gyro_var``/``f_var`` are the per-axis variances of the rest samples (period
+        ``dt_s``, ``n_rest`` of them); ``mag_var`` the summed per-axis field variance.
+        """
+        p = self.params
+        self.q_nb[:] = q_nb
+        self.up_n[:] = up_n
+        f_norm = float(np.linalg.norm(f_rest_b))
+        self.g = p.gravity_m_s2 if p.gravity_m_s2 is not None else f_norm
+        np.multiply(self.up_n, self.g, out=self.u_n)
+        self.north_n[:] = north_n
+        self.v_n.fill(0.0)
+        self.p_n.fill(0.0)
+        self.b_g[:] = gyro_bias_b
+        self.b_a.fill(0.0)
+        self.a_n.fill(0.0)
+        self._a_prev.fill(0.0)
+        self._dyn2 = 0.0
+        # White-noise densities from the rest, floored: σ² per sample × period.
+        self._q_gyro = max(float(np.mean(gyro_var)) * dt_s, p.gyro_noise_floor_rad_s_rthz**2)
+        self._q_acc = max(float(np.mean(f_var)) * dt_s, p.acc_noise_floor_m_s2_rthz**2)
+        self._r_gyro = self._q_gyro / dt_s
+        self._r_acc = self._q_acc / dt_s
+        P = self.P
+        P.fill(0.0)
+        # Attitude: tilt loose until the rest's gravity below; heading from the field's
+        # calibration error, or unknown without a field.
+        head0 = p.mag_heading_sigma_rad if mag_norm_uT > 0 else 1.0
+        tilt0 = 5.0 * DEG
+        np.multiply.outer(self.up_n, self.up_n, out=P[TH, TH])
+        P[TH, TH] *= head0**2 - tilt0**2
+        for i in range(3):
+            P[i, i] += tilt0**2
+            P[6 + i, 6 + i] = 1e-6
+            P[3 + i, 3 + i] = p.zupt_sigma_m_s**2
+            P[9 + i, 9 + i] = p.gyro_bias_sigma_rad_s**2 + self._r_gyro / max(n_rest, 1)
+            P[12 + i, 12 + i] = p.acc_bias_sigma_m_s2**2
+        self.mag_norm_ref = mag_norm_uT
+        self.mag_dip_ref = mag_dip_rad
+        self.mag_r_white = mag_var / 3.0
+        self._cand_s = 0.0
+        self._t_mag_prev_ns = -1
+        # The rest's mean specific force (noise of a mean) ties tilt to the bias: one
+        # gravity update at rest puts the correlation into P that the first motion
+        # resolves. Heading from the mean field the same way.
+        self._rest_gravity(f_rest_b, self._r_acc / max(n_rest, 1))
+
+    # -- prediction --------------------------------------------------------------
+
+    def predict(self, dt_s: float, omega_m_b: np.ndarray, f_m_b: np.ndarray) -> None:
+        """Integrate one IMU sample (mean rate and specific force over ``dt_s``)."""
+        w, f, C = self._w, self._f, self._C
+        np.subtract(omega_m_b, self.b_g, out=self.omega_b)
+        self._f_m[:] = f_m_b
+        np.subtract(f_m_b, self.b_a, out=f)
+        k = self._k
+        k[()] = dt_s
+        np.multiply(self.omega_b, k, out=w)
+        self._exp(w, self._dq)
+        quat.mul(self.q_nb, self._dq, out=self._qt)
+        quat.normalize(self._qt, out=self.q_nb)
+        quat.to_dcm(self.q_nb, out=C)
+        np.matmul(C, f, out=self._Cf)
+        a = self.a_n
+        self._a_prev[:] = a
+        np.subtract(self._Cf, self.u_n, out=a)
+        # Trapezoid: v += ½(a_prev + a)·dt, p += ½(v_prev + v)·dt.
+        self._v_prev[:] = self.v_n
+        self._p_prev[:] = self.p_n
+        k[()] = 0.5 * dt_s
+        np.add(self._a_prev, a, out=self._h3)
+        np.multiply(self._h3, k, out=self._h3)
+        self.v_n += self._h3
+        np.add(self._v_prev, self.v_n, out=self._h3)
+        np.multiply(self._h3, k, out=self._h3)
+        self.p_n += self._h3
+        # Dynamics seen, from what tilt cannot fake: | |f| − g |, the vertical part of
+        # the linear acceleration, taken for each of three axes; low-passed over the
+        # disturbance's correlation time.
+        lp = min(dt_s / self.params.acc_dyn_tau_s, 1.0)
+        dn = math.sqrt(_dot(f, f)) - self.g
+        self._dyn2 += lp * (self.params.acc_dyn_weight * dn * dn - self._dyn2)
+        self._propagate(dt_s)
+
+    def _propagate(self, dt_s: float) -> None:
+        p, Phi, C = self.params, self._Phi, self._C
+        k = self._k
+        k[()] = -dt_s
+        np.multiply(C, k, out=Phi[TH, BG])
+        np.multiply(C, k, out=Phi[VEL, BA])
+        _skew(self._Cf, self._sk)
+        np.multiply(self._sk, k, out=Phi[VEL, TH])
+        for i in range(3):
+            Phi[6 + i, 3 + i] = dt_s
+        np.matmul(Phi, self.P, out=self._tmp)
+        np.matmul(self._tmp, Phi.T, out=self.P)
+        w2 = _dot(self.omega_b, self.omega_b)
+        a2 = _dot(self.a_n, self.a_n)
+        qg = (self._q_gyro + p.gyro_rate_error**2 * w2) * dt_s
+        qa = (self._q_acc + p.acc_rate_error**2 * a2) * dt_s
+        qbg, qba = p.gyro_bias_walk_rad_s**2 * dt_s, p.acc_bias_walk_m_s3**2 * dt_s
+        P = self.P
+        for i in range(3):
+            P[i, i] += qg
+            P[3 + i, 3 + i] += qa
+            P[6 + i, 6 + i] += qa * dt_s * dt_s / 3.0
+            P[9 + i, 9 + i] += qbg
+            P[12 + i, 12 + i] += qba
+
+    @staticmethod
+    def _exp(rotvec: np.ndarray, out: np.ndarray) -> None:
+        x, y, z = float(rotvec[0]), float(rotvec[1]), float(rotvec[2])
+        a2 = x * x + y * y + z * z
+        if a2 < 1e-12:
+            out[0], out[1], out[2], out[3] = 1.0, 0.5 * x, 0.5 * y, 0.5 * z
+            quat.normalize(out, out=out)
+            return
+        a = math.sqrt(a2)
+        s = math.sin(0.5 * a) / a
+        out[0], out[1], out[2], out[3] = math.cos(0.5 * a), s * x, s * y, s * z
+
+    # -- measurements ------------------------------------------------------------
+
+    def _update(self, u: _Meas, gate: float | None) -> bool:
+        """Kalman update of δx with ``u.H, u.y, u.R``, injected into the nominal state.
+
+        With ``gate``, an innovation beyond its χ² quantile is down-weighted (R scaled up
+        until it passes); returns False then."""
+        P = self.P
+        np.matmul(P, u.H.T, out=u.PHt)
+        np.matmul(u.H, u.PHt, out=u.S)
+        HPH = u.S
+        np.add(HPH, u.R, out=u.S)
+        _lapack.inv(u.S, out=u.Sinv)
+        full = True
+        if gate is not None:
+            np.matmul(u.y, u.Sinv, out=u.ySinv)
+            d2 = self._quad(u)
+            if d2 > gate:
+                full = False
+                # S = HPHᵀ + λR with λ = d²/gate: the innovation at the gate's edge.
+                np.subtract(u.S, u.R, out=u.S)
+                self._k[()] = d2 / gate
+                np.multiply(u.R, self._k, out=u.R)
+                np.add(u.S, u.R, out=u.S)
+                _lapack.inv(u.S, out=u.Sinv)
+        np.matmul(u.PHt, u.Sinv, out=u.K)
+        np.matmul(u.K, u.y, out=u.dx)
+        # P −= K (PHᵀ)ᵀ, symmetrised.
+        np.matmul(u.K, u.PHt.T, out=u.KS)
+        np.subtract(P, u.KS, out=P)
+        np.add(P, P.T, out=self._tmp)
+        np.multiply(self._tmp, self._half, out=P)
+        self._inject(u.dx)
+        return full
+
+    @staticmethod
+    def _quad(u: _Meas) -> float:
+        """yᵀ S⁻¹ y, with u.ySinv = yᵀ S⁻¹ computed."""
+        return sum(float(u.ySinv[i]) * float(u.y[i]) for i in range(u.m))
+
+    def _inject(self, dx: np.ndarray) -> None:
+        self._exp(dx[TH], self._dq)
+        quat.mul(self._dq, self.q_nb, out=self._qt)
+        quat.normalize(self._qt, out=self.q_nb)
+        quat.to_dcm(self.q_nb, out=self._C)
+        self.v_n += dx[VEL]
+        self.p_n += dx[POS]
+        self.b_g += dx[BG]
+        self.b_a += dx[BA]
+
+    def gravity_model(self, u: _Meas) -> None:
+        """Gravity: f̂ ≈ Cᵀu_n; H = [Cᵀ[u_n]×, 0, 0, 0, I], y = f_m − b̂_a − Cᵀu_n."""
+        np.subtract(self._f_m, self.b_a, out=self._f)
+        H = u.H
+        H.fill(0.0)
+        _skew(self.u_n, self._sk)
+        np.matmul(self._Ct, self._sk, out=H[:, TH])
+        for i in range(3):
+            H[i, 12 + i] = 1.0
+        np.matmul(self._Ct, self.u_n, out=self._h3)
+        np.subtract(self._f, self._h3, out=u.y)
+
+    def _rest_gravity(self, f_b: np.ndarray, r: float) -> None:
+        """The gravity measurement of a mean specific force ``f_b`` with variance ``r``."""
+        quat.to_dcm(self.q_nb, out=self._C)
+        self._f_m[:] = f_b
+        u = self._m3
+        self.gravity_model(u)
+        u.R.fill(0.0)
+        for i in range(3):
+            u.R[i, i] = r
+        self._update(u, None)
+
+    def update_gravity(self, dt_s: float, at_rest: bool) -> bool:
+        """The accelerometer as a measurement of the vertical, its noise from the dynamics.
+
+        Returns False when the innovation was down-weighted."""
+        p, u = self.params, self._m3
+        self.gravity_model(u)
+        dyn2 = self._dyn2 if at_rest else self._dyn2 + p.acc_dyn_floor_m_s2**2
+        r = self._r_acc + dyn2 * 2.0 * p.acc_dyn_tau_s / dt_s
+        u.R.fill(0.0)
+        for i in range(3):
+            u.R[i, i] = r
+        ok = self._update(u, self._gate[3])
+        self.counters.acc_used += ok
+        self.counters.acc_downweighted += not ok
+        return ok
+
+    def update_mag(self, t_ns: int, m_b: np.ndarray) -> int:
+        """A field sample (body axes, µT, at this step's time) as a heading measurement.
+
+        Returns 1 used, 0 down-weighted, −1 disturbed (not used)."""
+        p, c = self.params, self.counters
+        dt_s = (t_ns - self._t_mag_prev_ns) * 1e-9 if self._t_mag_prev_ns >= 0 else 0.0
+        self._t_mag_prev_ns = t_ns
+        m_n, up = self._m_n, self.up_n
+        np.matmul(self._C, m_b, out=m_n)
+        norm = math.sqrt(_dot(m_n, m_n))
+        m_up = _dot(m_n, up)
+        self._k[()] = m_up
+        np.multiply(up, self._k, out=self._h3)
+        np.subtract(m_n, self._h3, out=self._h3)
+        m_h = math.sqrt(_dot(self._h3, self._h3))
+        if norm <= 0.0 or m_h <= 1e-9:
+            return -1
+        dip = math.atan2(-m_up, m_h)
+        # Disturbance: norm and dip against the reference, their spreads widened by
+        # the tilt uncertainty (it moves the dip).
+        P = self.P
+        np.matmul(P[TH, TH], up, out=self._v_b)
+        tilt_var = 0.5 * (float(P[0, 0] + P[1, 1] + P[2, 2]) - _dot(self._v_b, up))
+        s_n = p.mag_norm_sigma * self.mag_norm_ref
+        s_d2 = p.mag_dip_sigma_rad**2 + tilt_var
+        d2 = (norm - self.mag_norm_ref) ** 2 / (s_n * s_n) + (dip - self.mag_dip_ref) ** 2 / s_d2
+        if d2 > self._mag_gate:
+            c.mag_disturbed += 1
+            self._candidate(norm, dip, dt_s, s_n * s_n, s_d2)
+            return -1
+        self._cand_s = 0.0
+        if dt_s > 0.0:
+            k = min(dt_s / p.mag_ref_tau_s, 1.0)
+            self.mag_norm_ref += k * (norm - self.mag_norm_ref)
+            self.mag_dip_ref += k * (dip - self.mag_dip_ref)
+        u = self._m1
+        self.heading_model(m_n, m_up, m_h, u)
+        period = dt_s if 0.0 < dt_s < 1.0 else 0.01
+        u.R[0, 0] = (
+            self.mag_r_white / (m_h * m_h) + p.mag_heading_sigma_rad**2 * 2.0 * p.mag_tau_s / period
+        )
+        ok = self._update(u, self._gate[1])
+        c.mag_used += ok
+        c.mag_downweighted += not ok
+        return 1 if ok else 0
+
+    def heading_model(self, m_n: np.ndarray, m_up: float, m_h: float, u: _Meas) -> None:
+        """Field heading: y the rotation about up taking the horizontal part of m̂_n = C m_b
+        (vertical part ``m_up``, horizontal length ``m_h``) onto the reference direction.
+
+        C m_b moves by δθ × m̂_n: the heading with δθ about up and, by the field's slope,
+        with δθ about the horizontal field. H is taken at the predicted field (horizontal
+        part along the reference): H = [u − (m_up/m_h)·north, 0 …]. Taken at the measured
+        one instead, a large residual (a tilt error times the slope, tan dip ≈ 2.5 on
+        BROAD) turns H towards east and pulls the tilt about east: BROAD 16 went from
+        2.3° to 15°."""
+        up, nh = self.up_n, self.north_n
+        h = self._h3
+        self._k[()] = m_up
+        np.multiply(up, self._k, out=h)
+        np.subtract(m_n, h, out=h)
+        hx, hy, hz = float(h[0]), float(h[1]), float(h[2])
+        nx, ny, nz = float(nh[0]), float(nh[1]), float(nh[2])
+        cross_up = (
+            (hy * nz - hz * ny) * float(up[0])
+            + (hz * nx - hx * nz) * float(up[1])
+            + (hx * ny - hy * nx) * float(up[2])
+        )
+        u.H.fill(0.0)
+        self._k[()] = -m_up / m_h
+        np.multiply(nh, self._k, out=u.H[0, TH])
+        u.H[0, TH] += up
+        u.y[0] = math.atan2(cross_up, hx * nx + hy * ny + hz * nz)
+
+    def nonholonomic_model(self, u: _Meas) -> None:
+        """No body y and z velocity: v_b = Cᵀ(I − [δθ]×)(v̂ + δv); H rows Cᵀ_i [v̂]×, Cᵀ_i."""
+        H = u.H
+        H.fill(0.0)
+        _skew(self.v_n, self._sk)
+        np.matmul(self._Ct, self.v_n, out=self._v_b)
+        for row, axis in enumerate((1, 2)):
+            c_row = self._Ct[axis]
+            H[row, VEL] = c_row
+            np.matmul(c_row, self._sk, out=H[row, TH])
+            u.y[row] = -float(self._v_b[axis])
+
+    def _candidate(self, norm: float, dip: float, dt_s: float, s_n2: float, s_d2: float) -> None:
+        """Track a disturbed field; adopt it as the reference once it has held long enough."""
+        p = self.params
+        if self._cand_s <= 0.0:
+            self._cand_norm, self._cand_dip, self._cand_s = norm, dip, 1e-9
+            return
+        d2 = (norm - self._cand_norm) ** 2 / s_n2 + (dip - self._cand_dip) ** 2 / s_d2
+        if d2 > self._mag_gate:
+            self._cand_norm, self._cand_dip, self._cand_s = norm, dip, 1e-9
+            return
+        k = min(dt_s / 1.0, 1.0) if dt_s > 0 else 0.0
+        self._cand_norm += k * (norm - self._cand_norm)
+        self._cand_dip += k * (dip - self._cand_dip)
+        self._cand_s += dt_s
+        if self._cand_s >= p.mag_relearn_s:
+            self.mag_norm_ref, self.mag_dip_ref = self._cand_norm, self._cand_dip
+            self._cand_s = 0.0
+            self.counters.mag_relearned += 1
+
+    def update_rest(self, omega_m_b: np.ndarray) -> bool:
+        """A proposed rest: zero velocity, tested; if it holds, zero angular rate too.
+
+        Returns whether the rest was accepted."""
+        p, u = self.params, self._m3
+        H = u.H
+        H.fill(0.0)
+        for i in range(3):
+            H[i, 3 + i] = 1.0
+        np.negative(self.v_n, out=u.y)
+        r = p.zupt_sigma_m_s**2
+        u.R.fill(0.0)
+        for i in range(3):
+            u.R[i, i] = r
+        S = u.S
+        np.add(self.P[VEL, VEL], u.R, out=S)
+        _lapack.inv(S, out=u.Sinv)
+        np.matmul(u.y, u.Sinv, out=u.ySinv)
+        if self._quad(u) > self._rest_gate:
+            self.counters.rest_refused += 1
+            return False
+        self._update(u, None)
+        # Zero angular rate: the gyro reads its bias.
+        H.fill(0.0)
+        for i in range(3):
+            H[i, 9 + i] = 1.0
+        np.subtract(omega_m_b, self.b_g, out=u.y)
+        r = self._r_gyro + p.zaru_sigma_rad_s**2
+        u.R.fill(0.0)
+        for i in range(3):
+            u.R[i, i] = r
+        self._update(u, self._gate[3])
+        self.counters.zupt += 1
+        return True
+
+    def update_constraints(self, dt_s: float) -> None:
+        """The vehicle's pseudo-measurements (planar, non-holonomic, speed), if set."""
+        p = self.params
+        if p.nonholonomic:
+            u = self._m2
+            self.nonholonomic_model(u)
+            r = p.constraint_sigma_m_s**2 * 2.0 * p.constraint_tau_s / dt_s
+            u.R.fill(0.0)
+            u.R[0, 0] = u.R[1, 1] = r
+            self._update(u, self._gate[2])
+        elif p.planar:
+            u = self._m1
+            u.H.fill(0.0)
+            u.H[0, VEL] = self.up_n
+            u.y[0] = -_dot(self.v_n, self.up_n)
+            u.R[0, 0] = p.constraint_sigma_m_s**2 * 2.0 * p.constraint_tau_s / dt_s
+            self._update(u, self._gate[1])
+        if p.speed_sigma_m_s is not None:
+            u = self._m3
+            H = u.H
+            H.fill(0.0)
+            for i in range(3):
+                H[i, 3 + i] = 1.0
+            np.negative(self.v_n, out=u.y)
+            r = p.speed_sigma_m_s**2 * 2.0 * p.speed_tau_s / dt_s
+            u.R.fill(0.0)
+            for i in range(3):
+                u.R[i, i] = r
+            self._update(u, self._gate[3])
+
+    def bridge_gap(self, gap_s: float) -> None:
+        """After ``predict`` over an input gap too long to integrate: position held where
+        it was before the gap, velocity unknown."""
+        self.p_n[:] = self._p_prev
+        P = self.P
+        speed2 = _dot(self.v_n, self.v_n)
+        for i in range(3):
+            P[6 + i, 6 + i] += (speed2 + P[3 + i, 3 + i]) * gap_s * gap_s
+            P[3 + i, 3 + i] += speed2
+        self.v_n.fill(0.0)
+        self.a_n.fill(0.0)
+
+    # -- outputs -----------------------------------------------------------------
+
+    def attitude_variance_n(self, out: np.ndarray) -> np.ndarray:
+        for i in range(3):
+            out[i] = self.P[i, i]
+        return out
+
+    def position_variance_n(self, out: np.ndarray) -> np.ndarray:
+        for i in range(3):
+            out[i] = self.P[6 + i, 6 + i]
+        return out

@@ -1,0 +1,252 @@
+"""The error-state filter: Jacobians against finite differences, bias convergence,
+consistency, and its place in the navigator."""
+
+from __future__ import annotations
+
+import copy
+import math
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+import synthetic
+from sinsd.nav import quat
+from sinsd.nav.eskf import (
+    BA,
+    BG,
+    N_ERR,
+    POS,
+    TH,
+    VEL,
+    ErrorStateFilter,
+    EskfParams,
+    _Meas,
+    chi2_quantile,
+)
+from sinsd.nav.navigator import Navigator, NavigatorParams
+from sinsd.samples import NavFlags
+
+G = synthetic.G
+
+
+def _filter(seed: int = 0) -> ErrorStateFilter:
+    """A filter in a random attitude, moving, with biases, its P filled in."""
+    rng = np.random.default_rng(seed)
+    f = ErrorStateFilter(EskfParams())
+    q = Rotation.random(random_state=seed).as_quat(scalar_first=True)
+    f.initialise(
+        q,
+        quat.rotate(quat.conj(q), np.array([0.0, 0.0, G])),
+        np.array([0.0, 0.0, 1.0]),
+        np.array([0.0, 1.0, 0.0]),
+        rng.normal(0, 0.01, 3),
+        np.full(3, 1e-6),
+        np.full(3, 1e-4),
+        0.005,
+        200,
+        50.0,
+        math.radians(60.0),
+        0.01,
+    )
+    f.v_n[:] = rng.normal(0, 1.0, 3)
+    f.p_n[:] = rng.normal(0, 5.0, 3)
+    f.b_a[:] = rng.normal(0, 0.05, 3)
+    return f
+
+
+def _clone(f: ErrorStateFilter) -> ErrorStateFilter:
+    """A deep copy; deepcopy turns the Cᵀ view into a copy, so it is bound again."""
+    g = copy.deepcopy(f)
+    g._Ct = g._C.T
+    return g
+
+
+def _error(a: ErrorStateFilter, b: ErrorStateFilter) -> np.ndarray:
+    """δx taking a's nominal state to b's: q_b = exp(δθ) ⊗ q_a."""
+    dx = np.zeros(N_ERR)
+    dx[TH] = quat.log(quat.mul(b.q_nb, quat.conj(a.q_nb)))
+    dx[VEL] = b.v_n - a.v_n
+    dx[POS] = b.p_n - a.p_n
+    dx[BG] = b.b_g - a.b_g
+    dx[BA] = b.b_a - a.b_a
+    return dx
+
+
+def test_chi2_quantile_matches_scipy():
+    from scipy.stats import chi2
+
+    for k in (1, 2, 3):
+        for p in (0.9, 0.99, 0.999):
+            assert chi2_quantile(p, k) == pytest.approx(chi2.ppf(p, k), rel=0.04)
+
+
+def test_transition_matches_finite_differences():
+    """Φ over 100 steps against the difference of two propagated nominal states."""
+    rng = np.random.default_rng(3)
+    a = _filter(1)
+    sigmas = (1e-4, 1e-3, 1e-3, 1e-5, 1e-4)  # attitude, v, p, gyro bias, accel bias
+    dx0 = np.concatenate([rng.normal(0, s, 3) for s in sigmas])
+    b = _clone(a)
+    b._inject(dx0)
+    Phi = np.eye(N_ERR)
+    dt = 0.002
+    for k in range(100):
+        w = np.array([0.5 * math.sin(0.1 * k), 0.3, -0.8])
+        f = np.array([1.0, -0.5 + 0.01 * k, G + 0.3])
+        a.predict(dt, w, f)
+        b.predict(dt, w, f)
+        Phi = a._Phi @ Phi
+    # The trapezoid shifts half a step of δv into the next step: tolerate O(dt) of it.
+    np.testing.assert_allclose(_error(a, b), Phi @ dx0, atol=2e-6, rtol=0.02)
+
+
+def _fd_check(model, seed: int) -> None:
+    """y(x̂) − y(x̂ ⊕ δx) = H δx to first order, for a measurement model filling ``u``."""
+    rng = np.random.default_rng(seed)
+    a = _filter(seed)
+    a._f_m[:] = [0.3, -0.2, G + 0.1]
+    ua = model(a)
+    for _ in range(5):
+        dx = np.concatenate([rng.normal(0, s, 3) for s in (1e-5, 1e-5, 0.0, 1e-6, 1e-5)])
+        b = _clone(a)
+        b._inject(dx)
+        ub = model(b)
+        np.testing.assert_allclose(ua.y - ub.y, ua.H @ dx, rtol=1e-3, atol=1e-10)
+
+
+def test_gravity_jacobian_matches_finite_differences():
+    def model(f: ErrorStateFilter) -> _Meas:
+        u = _Meas(3)
+        f.gravity_model(u)
+        return u
+
+    _fd_check(model, 5)
+
+
+def test_heading_jacobian_matches_finite_differences():
+    """At the predicted field (m_b = Ĉᵀ m_ref), where the filter takes H."""
+    a = _filter(6)
+    m_ref = np.array([0.0, 20.0, -45.0])
+    m_b = quat.rotate(quat.conj(a.q_nb), m_ref)
+
+    def model(f: ErrorStateFilter) -> _Meas:
+        u = _Meas(1)
+        m_n = quat.to_dcm(f.q_nb) @ m_b
+        m_up = float(m_n @ f.up_n)
+        m_h = float(np.linalg.norm(m_n - m_up * f.up_n))
+        f.heading_model(m_n, m_up, m_h, u)
+        return u
+
+    _fd_check(model, 6)
+
+
+def test_nonholonomic_jacobian_matches_finite_differences():
+    def model(f: ErrorStateFilter) -> _Meas:
+        u = _Meas(2)
+        f.nonholonomic_model(u)
+        return u
+
+    _fd_check(model, 7)
+
+
+# -- the filter in the navigator, on synthetic streams with exact truth ------------------
+
+Q0 = Rotation.from_euler("ZYX", [40, 10, -20], degrees=True)
+NOISE = dict(q0=Q0, gyro_bias=(0.01, -0.02, 0.005), gyro_sigma=0.003, acc_sigma=0.02, mag_sigma=0.1)
+
+
+def _eskf(**kw) -> Navigator:
+    return Navigator(NavigatorParams(filter="eskf", eskf=EskfParams(gravity_m_s2=G), **kw))
+
+
+def _poses(rate_hz: float, seed: int = 1, **kw) -> synthetic.Stream:
+    """Rest, then quarter turns about each axis with rests between: every bias observable."""
+    seg = []
+    for w in ([1.0, 0, 0], [0, 1.0, 0], [0, 0, 1.0], [-1.0, 0, 0], [0, -1.0, 0]):
+        seg += [(math.pi / 2, w), (3.0, [0, 0, 0])]
+    return synthetic.rotating(rate_hz, 3.0, seg, seed=seed, **{**NOISE, **kw})
+
+
+def test_tracks_rotation_and_removes_gyro_bias():
+    motion = [(4, [0.3, -0.2, 0.5]), (2, [0, 0, 0]), (4, [-1, 0.5, 0.2])]
+    s = synthetic.rotating(200, 3.0, motion, **NOISE)
+    nav = _eskf()
+    q, flags = synthetic.run(nav, s)
+    first = int(np.argmax(flags & NavFlags.ALIGNED))
+    assert 190 <= first <= 610
+    assert synthetic.angle_deg(q[first:], s.q_nb[first:]).max() < 1.0
+    np.testing.assert_allclose(nav.ins.b_g, NOISE["gyro_bias"], atol=1e-3)
+
+
+def test_accelerometer_bias_is_learned_and_tilt_freed_of_it():
+    """A turn-on bias the alignment cannot see tilts the article's alignment by b/g; the
+    filter separates it from tilt once the body has turned."""
+    b_a = np.array([0.06, -0.04, 0.05])
+    s = _poses(200)
+    s.f_b += b_a
+    nav = _eskf()
+    q, _ = synthetic.run(nav, s)
+    np.testing.assert_allclose(nav.ins.b_a, b_a, atol=0.01)
+    tilt_deg = np.degrees(np.hypot(*(b_a[:2]))) / synthetic.G
+    assert tilt_deg > 0.4  # what it would cost unestimated
+    assert synthetic.angle_deg(q[-200:], s.q_nb[-200:]).max() < 0.15
+
+
+def test_rests_are_zero_velocity_and_rate_measurements():
+    s = _poses(200)
+    nav = _eskf()
+    _, flags = synthetic.run(nav, s)
+    zupt = (flags & NavFlags.ZUPT) > 0
+    assert zupt.mean() > 0.4
+    assert nav.ins.counters.zupt == int(zupt.sum())
+    assert np.linalg.norm(nav.ins.v_n) < 0.01
+
+
+def test_attitude_error_is_consistent_with_its_covariance():
+    """NEES of the attitude over seeds: mean within the χ² bounds of its dof."""
+    nees = []
+    for seed in range(6):
+        s = _poses(100, seed=seed)
+        nav = _eskf()
+        k = 0
+        for k in range(len(s.t_ns)):
+            nav.push_mag(synthetic.mag_sample(s, k))
+            sol = nav.step_imu(synthetic.imu_sample(s, k))
+            if nav.aligned and k % 50 == 0:
+                e = quat.log(quat.mul(s.q_nb[k], quat.conj(sol.q_nb)))
+                P = nav.ins.P[TH, TH]
+                nees.append(float(e @ np.linalg.solve(P, e)))
+    nees = np.array(nees)
+    # Correlated samples: compare the mean with generous bounds around 3 (its dof).
+    assert 0.3 < nees.mean() < 6.0
+    assert np.mean(nees < chi2_quantile(0.99, 3)) > 0.9
+
+
+def test_same_motion_at_any_rate_gives_the_same_attitude():
+    finals = []
+    for rate in (100, 400, 2000):
+        s = _poses(rate, seed=2)
+        nav = _eskf()
+        q, _ = synthetic.run(nav, s, mag_every=max(1, rate // 100))
+        finals.append(synthetic.angle_deg(q[-rate:], s.q_nb[-rate:]).mean())
+    assert max(finals) < 0.3
+    assert max(finals) - min(finals) < 0.15
+
+
+def test_step_creates_no_arrays():
+    from alloc_counter import count_array_allocations
+
+    s = _poses(200)
+    nav = _eskf()
+    rows = [(synthetic.imu_sample(s, k), synthetic.mag_sample(s, k)) for k in range(len(s.t_ns))]
+    for imu, mag in rows[:800]:
+        nav.push_mag(mag)
+        nav.step_imu(imu)
+    assert nav.aligned
+    with count_array_allocations() as c:
+        for i, (imu, mag) in enumerate(rows[800:2000]):
+            if i % 3 == 0:
+                nav.push_mag(mag)
+            nav.step_imu(imu)
+    assert c.count == 0
