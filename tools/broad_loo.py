@@ -1,10 +1,12 @@
 #!/usr/bin/env python3
 """Leave-one-trial-out for sinsd's tuned attitude parameters on the BROAD trials.
 
-sinsd's default attitude configuration carries numbers that were chosen by running
-``tools/broad_eval.py`` on the same 11 BROAD trials that report its score (the
-accelerometer direction gate, the observation floors, ω's rate walk). A mean over
-trials that were also used to pick the numbers is optimistic. This tool measures by
+sinsd's default configuration carries numbers that were chosen by running
+``tools/broad_eval.py`` on the same 11 BROAD trials that report its score: for the
+article filter the accelerometer direction gate, the observation floors and ω's rate
+walk; for the error-state filter (``[attitude] filter = "eskf"``) the weight and floor of
+the linear acceleration in the gravity noise, the rate errors and the heading σ. A mean
+over trials that were also used to pick the numbers is optimistic. This tool measures by
 how much: for every tuned parameter it runs sinsd over every trial once per value of
 a small grid around the default (the other parameters at their defaults), and then
 
@@ -20,6 +22,13 @@ a small grid around the default (the other parameters at their defaults), and th
   the combination, so its score is a real run, not a sum of 1-D effects. The all-in
   joint combination is replayed on every trial too.
 
+Filters: every parameter belongs to one filter and all its runs use that filter (the
+TOML sets ``[attitude] filter`` when it is not sinsd's default), so the article's numbers
+are measured on the article filter and the eskf's on the eskf whatever the default is.
+A joint combination holds one filter's keys; each table row names its filter. The grids
+are fixed, the defaults are read from sinsd: a default missing from its grid is added
+to it (and the report says so), since the defaults move while they are tuned.
+
 Score: the benchmark's metric (``broad_metric``), total attitude RMSE over the
 movement phases, degrees; a mean is the plain mean over trials. Ties (equal means,
 e.g. a value with no effect) go to the default, then to the earlier grid value.
@@ -27,18 +36,22 @@ Undisturbed and disturbed group means use the groups of the data's ``trials.json
 
 Runs are those of ``broad_eval``: the trial written as a sensor CSV with the pooled
 magnetometer calibration (``broad_eval.pooled_mag_correction``, the default of
-``broad_eval``, no ground truth), ``python -m sinsd replay --config FILE`` with a
-TOML that sets only the overridden keys (no file for the defaults). Each trial ×
-configuration result is cached as JSON in ``--workdir`` (default ``build/broad_loo``)
-under a fingerprint of the sinsd modules a replay imports, the two BROAD tools, the
-trial file, the calibration and the TOML, so a rerun replays only what changed (edits
-to the daemon or the drivers keep the cache); a file among them that changes during
-the run is named in the report. The replay is deterministic, so the table is too
-(except the wall time).
+``broad_eval``, no ground truth), ``python -m sinsd replay --config FILE`` with a TOML
+that sets only the filter and the overridden keys (no file for the default filter at
+its defaults). Each trial × configuration result is cached as JSON in ``--workdir``
+(default ``build/broad_loo``; one directory per filter and overrides, such as
+``filter=eskf+eskf.acc_dyn_weight=0.1``) under a fingerprint of the sinsd modules a
+replay imports (with either filter), the two BROAD tools, the trial file, the
+calibration and the TOML, so a rerun replays only what changed (edits to the daemon or
+the drivers keep the cache); a file among them that changes during the run is named in
+the report. The replay is deterministic, so the table is too (except the wall time).
 
-Run from the repository root::
+Run from the repository root (``--params`` defaults to the group of sinsd's default
+filter)::
 
     python tools/broad_loo.py --markdown broad_loo.md
+    python tools/broad_loo.py --params article
+    python tools/broad_loo.py --params eskf,gating.acc_dir_tol_deg
     python tools/broad_loo.py --params gating.acc_dir_tol_deg,gating.recovery_s
 
 Data: BROAD, D. Laidig, M. Caruso, A. Cereatti, T. Seel, "BROAD — A Benchmark for
@@ -49,6 +62,7 @@ CC BY 4.0.
 from __future__ import annotations
 
 import argparse
+import functools
 import hashlib
 import json
 import math
@@ -76,13 +90,28 @@ GROUPS = ("undisturbed", "disturbed")
 """trials.json groups whose means are reported."""
 
 
+FILTERS = ("article", "eskf")
+"""Values of ``[attitude] filter``; every parameter belongs to one of them."""
+
+
+@functools.cache
+def default_filter() -> str:
+    """sinsd's default ``[attitude] filter`` (what a run without a config file uses)."""
+    import sinsd.config
+
+    return sinsd.config.load(None).navigation.filter
+
+
 @dataclass(frozen=True)
 class Param:
     """One configuration key and the grid of values tried (in the key's TOML unit)."""
 
+    filter: str
+    """The filter the key belongs to: its runs set ``[attitude] filter`` to it."""
     section: str
     key: str
     grid: tuple[float, ...]
+    """Ascending; sinsd's default is added if it is not among them (:func:`full_grid`)."""
     short: str
     """Label in the tables."""
     why: str
@@ -93,10 +122,13 @@ class Param:
         return f"{self.section}.{self.key}"
 
 
+_NOT_BROAD = "from the navigation core, not named as chosen on BROAD"
+_ESKF_MODEL = "the error-state filter's noise model, not named as chosen on BROAD"
 PARAMS: dict[str, Param] = {
     p.name: p
     for p in (
         Param(
+            "article",
             "gating",
             "acc_dir_tol_deg",
             (10.0, 15.0, 20.0, 25.0, 30.0),
@@ -104,6 +136,7 @@ PARAMS: dict[str, Param] = {
             "chosen on these trials; the README gives 3.26 at 15°, 4.25 at 30°",
         ),
         Param(
+            "article",
             "attitude",
             "obs_tilt_sigma_deg",
             (1.0, 1.5, 2.0, 3.0, 4.0),
@@ -111,6 +144,7 @@ PARAMS: dict[str, Param] = {
             "a floor from the navigation core, kept through the BROAD tuning",
         ),
         Param(
+            "article",
             "attitude",
             "obs_heading_sigma_deg",
             (2.0, 4.0, 8.0),
@@ -118,38 +152,51 @@ PARAMS: dict[str, Param] = {
             "a floor from the navigation core, kept through the BROAD tuning",
         ),
         Param(
+            "article",
             "attitude",
             "omega_rate_walk_deg_s_sqrt_s",
             (25.0, 50.0, 100.0),
             "ω walk",
             "introduced with the BROAD tuning (d142074)",
         ),
+        Param("article", "gating", "recovery_s", (5.0, 10.0, 20.0), "recovery", _NOT_BROAD),
+        Param("article", "gating", "mag_dip_tol_deg", (2.0, 4.0, 8.0), "dip", _NOT_BROAD),
         Param(
-            "gating",
-            "recovery_s",
-            (5.0, 10.0, 20.0),
-            "recovery",
-            "from the navigation core, not named as chosen on BROAD",
+            "eskf",
+            "eskf",
+            "acc_dyn_weight",
+            (0.01, 0.03, 0.1, 0.3),
+            "dyn weight",
+            "chosen on these trials (weight of | |f| − g |² in the gravity noise)",
         ),
-        Param(
-            "gating",
-            "mag_dip_tol_deg",
-            (2.0, 4.0, 8.0),
-            "dip",
-            "from the navigation core, not named as chosen on BROAD",
-        ),
+        Param("eskf", "eskf", "acc_dyn_floor_m_s2", (0.05, 0.1, 0.2), "dyn floor", _ESKF_MODEL),
+        Param("eskf", "eskf", "gyro_rate_error", (0.001, 0.003, 0.01), "rate error", _ESKF_MODEL),
+        Param("eskf", "eskf", "acc_rate_error", (0.03, 0.1, 0.3), "acc error", _ESKF_MODEL),
+        Param("eskf", "eskf", "mag_heading_sigma_deg", (1.0, 2.0, 4.0), "heading σ", _ESKF_MODEL),
     )
 }
-DEFAULT_PARAMS = (
-    "gating.acc_dir_tol_deg",
-    "attitude.obs_tilt_sigma_deg",
-    "attitude.obs_heading_sigma_deg",
-    "attitude.omega_rate_walk_deg_s_sqrt_s",
-)
-"""Run by default: the numbers the README and the history tie to BROAD (16 grid values,
-13 distinct configurations with the default: 143 replays, plus the joint combinations
-that are not among them; about 12 minutes on 2 idle cores). recovery_s and
-mag_dip_tol_deg predate the BROAD evaluation; ``--params`` adds them."""
+PARAM_GROUPS: dict[str, tuple[str, ...]] = {
+    "article": (
+        "gating.acc_dir_tol_deg",
+        "attitude.obs_tilt_sigma_deg",
+        "attitude.obs_heading_sigma_deg",
+        "attitude.omega_rate_walk_deg_s_sqrt_s",
+    ),
+    "eskf": (
+        "eskf.acc_dyn_weight",
+        "eskf.acc_dyn_floor_m_s2",
+        "eskf.gyro_rate_error",
+        "eskf.acc_rate_error",
+        "eskf.mag_heading_sigma_deg",
+    ),
+}
+"""``--params`` names for these lists. article: the numbers the README and the history tie
+to BROAD (16 grid values, 13 distinct configurations with the default: 143 replays, plus
+the joint combinations that are not among them; about 12 minutes on 2 idle cores);
+recovery_s and mag_dip_tol_deg predate the BROAD evaluation, name them to add them.
+eskf: the error-state filter's numbers tuned on BROAD or set by its noise model."""
+DEFAULT_PARAMS = PARAM_GROUPS[default_filter()]
+"""Run by default (``--params`` without a value): the group of sinsd's default filter."""
 
 Table = Mapping[float, Mapping[str, float]]
 """Scores of one parameter: grid value → trial → total RMSE (NaN: failed run)."""
@@ -263,16 +310,20 @@ def group_means(
 # -- runs --------------------------------------------------------------------------------
 
 
-def run_key(overrides: Overrides) -> str:
-    """Directory name of a configuration: ``default`` or ``section.key=value+...``."""
-    if not overrides:
-        return "default"
-    return "+".join(f"{k}={v:g}" for k, v in overrides)
+def run_key(filter: str, overrides: Overrides) -> str:
+    """Directory name of a configuration: ``filter=F`` then ``+section.key=value`` per override.
+
+    The filter is always named, so a run's directory does not depend on sinsd's default.
+    """
+    return "+".join([f"filter={filter}", *(f"{k}={v:g}" for k, v in overrides)])
 
 
-def config_toml(overrides: Overrides) -> str:
-    """A sinsd TOML setting exactly these keys."""
+def config_toml(filter: str, overrides: Overrides, default_filter: str) -> str:
+    """A sinsd TOML setting exactly these keys, and ``[attitude] filter`` if it is not
+    ``default_filter`` (empty for the default filter without overrides: no file)."""
     sections: dict[str, list[str]] = {}
+    if filter != default_filter:
+        sections["attitude"] = [f"filter = {json.dumps(filter)}"]
     for name, value in overrides:
         section, _, key = name.partition(".")
         sections.setdefault(section, []).append(f"{key} = {float(value)!r}")
@@ -287,6 +338,16 @@ def config_defaults(names: Iterable[str]) -> dict[str, float]:
     return {n: float(doc[PARAMS[n].section][PARAMS[n].key]) for n in names}
 
 
+def full_grid(grid: Sequence[float], default: float) -> tuple[float, ...]:
+    """``grid`` with ``default`` in it: a value within 1e-9 (relative) of the default is
+    taken as the default (unit conversions), else the default is inserted before the first
+    larger value. sinsd's defaults move as it is tuned; the declared grids do not."""
+    out = [default if math.isclose(v, default, rel_tol=1e-9) else v for v in grid]
+    if default not in out:
+        out.insert(next((i for i, v in enumerate(out) if v > default), len(out)), default)
+    return tuple(out)
+
+
 def _sha256(chunks: Iterable[bytes]) -> str:
     h = hashlib.sha256()
     for c in chunks:
@@ -298,7 +359,7 @@ def _sha256(chunks: Iterable[bytes]) -> str:
 _REPLAY_MODULES_PROBE = """
 import json, sys
 import sinsd.cli
-rc = sinsd.cli.main(["replay", sys.argv[1], "--out", sys.argv[2]])
+rc = sinsd.cli.main(["replay", sys.argv[1], "--out", sys.argv[2], *sys.argv[3:]])
 files = sorted(
     m.__file__ for n, m in list(sys.modules.items())
     if (n == "sinsd" or n.startswith("sinsd.")) and getattr(m, "__file__", None)
@@ -307,8 +368,9 @@ print(json.dumps({"rc": rc, "files": files}))
 """
 
 
-def replay_source_files(scratch: Path) -> list[Path]:
-    """The sinsd source files a ``sinsd replay`` imports, found by replaying 20 samples.
+def replay_source_files(scratch: Path, filters: Iterable[str] = FILTERS) -> list[Path]:
+    """The sinsd source files a ``sinsd replay`` imports, found by replaying 20 samples
+    with each filter.
 
     Only these (and the two BROAD tools) enter the cache fingerprint, so edits elsewhere
     in sinsd (the daemon, the drivers) do not throw the cache away.
@@ -317,32 +379,41 @@ def replay_source_files(scratch: Path) -> list[Path]:
 
     scratch.mkdir(parents=True, exist_ok=True)
     sensors, poses = scratch / "probe.sensors.csv", scratch / "probe.poses.csv"
+    config = scratch / "probe.toml"
     row = [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 9.81, 20.0, 0.0, -40.0]
+    files: set[Path] = set()
     with open(sensors, "w", encoding="ascii") as fh:
         fh.write(",".join(SENSOR_HEADER) + "\n")
         fh.writelines(",".join(map(repr, [i / 100.0, *row[1:]])) + "\n" for i in range(20))
     try:
-        proc = subprocess.run(
-            [sys.executable, "-c", _REPLAY_MODULES_PROBE, str(sensors), str(poses)],
-            capture_output=True,
-            text=True,
-            cwd=REPO_ROOT,
-            check=False,
-        )
+        for filt in filters:
+            text = config_toml(filt, (), default_filter())
+            config.write_text(text, encoding="utf-8")
+            proc = subprocess.run(
+                [sys.executable, "-c", _REPLAY_MODULES_PROBE, str(sensors), str(poses)]
+                + (["--config", str(config)] if text else []),
+                capture_output=True,
+                text=True,
+                cwd=REPO_ROOT,
+                check=False,
+            )
+            try:
+                out = json.loads(proc.stdout.strip().splitlines()[-1])
+                if out["rc"] != 0:
+                    raise ValueError(f"replay exit {out['rc']}")
+                found = [Path(f).resolve() for f in out["files"]]
+            except (IndexError, KeyError, TypeError, ValueError) as exc:
+                tail = "\n".join(proc.stderr.strip().splitlines()[-10:])
+                raise RuntimeError(
+                    f"cannot list the modules sinsd replay uses ({filt}): {exc}\n{tail}"
+                ) from exc
+            if not found:
+                raise RuntimeError(f"sinsd replay ({filt}) imported no sinsd module")
+            files.update(found)
     finally:
-        sensors.unlink(missing_ok=True)
-        poses.unlink(missing_ok=True)
-    try:
-        out = json.loads(proc.stdout.strip().splitlines()[-1])
-        if out["rc"] != 0:
-            raise ValueError(f"replay exit {out['rc']}")
-        files = [Path(f).resolve() for f in out["files"]]
-    except (IndexError, KeyError, TypeError, ValueError) as exc:
-        tail = "\n".join(proc.stderr.strip().splitlines()[-10:])
-        raise RuntimeError(f"cannot list the modules sinsd replay uses: {exc}\n{tail}") from exc
-    if not files:
-        raise RuntimeError("sinsd replay imported no sinsd module")
-    return files
+        for tmp in (sensors, poses, config):
+            tmp.unlink(missing_ok=True)
+    return sorted(files)
 
 
 def source_hashes(files: Sequence[Path]) -> dict[str, str]:
@@ -381,6 +452,7 @@ class Run:
     """One trial × configuration."""
 
     path: Path
+    filter: str
     overrides: Overrides
     samples: int | None = None
     """Replay only the first samples (tests); None: the whole trial."""
@@ -391,11 +463,16 @@ class Run:
 
     @property
     def key(self) -> str:
-        return run_key(self.overrides)
+        return run_key(self.filter, self.overrides)
+
+    @property
+    def config_text(self) -> str:
+        """The run's TOML (empty: sinsd's defaults, no file)."""
+        return config_toml(self.filter, self.overrides, default_filter())
 
 
 def run_fingerprint(run: Run, code_fp: str, trial_fp: str, mag_fp: str) -> str:
-    parts = [code_fp, trial_fp, mag_fp, config_toml(run.overrides), repr(run.samples)]
+    parts = [code_fp, trial_fp, mag_fp, run.filter, run.config_text, repr(run.samples)]
     return _sha256([p.encode() for p in parts])
 
 
@@ -426,9 +503,9 @@ def execute(
     run_dir = cache_path(workdir, run).parent
     run_dir.mkdir(parents=True, exist_ok=True)
     config = None
-    if run.overrides:
+    text = run.config_text
+    if text:
         config = run_dir / "config.toml"
-        text = config_toml(run.overrides)
         if not config.is_file() or config.read_text(encoding="utf-8") != text:
             tmp = run_dir / f"config.toml.{os.getpid()}.{run.trial}.tmp"
             tmp.write_text(text, encoding="utf-8")
@@ -446,8 +523,9 @@ def execute(
     r = attitude_rmse(q, trial.q_ns_true[:n], trial.movement[:n])
     data = {
         "trial": run.trial,
+        "filter": run.filter,
         "overrides": [list(o) for o in run.overrides],
-        "config_toml": config_toml(run.overrides),
+        "config_toml": text,
         "samples": n,
         "total_deg": r.total_deg,
         "heading_deg": r.heading_deg,
@@ -563,14 +641,24 @@ class Study:
     trials: list[str]
     groups: dict[str, str]
     names: list[str]
+    filters: list[str]
+    """The filters of ``names`` in their order; each has its own joint combination."""
     defaults: dict[str, float]
-    default_scores: dict[str, float]
+    grids: dict[str, tuple[float, ...]]
+    """Name → the values run: its declared grid with sinsd's default in it."""
+    default_scores: dict[str, dict[str, float]]
+    """Filter → trial → score with that filter and every key at its default."""
     tables: dict[str, dict[float, dict[str, float]]]
     loo: dict[str, LooResult]
-    joint_all_in: dict[str, float]
-    joint_all_in_scores: dict[str, float]
-    joint_chosen: dict[str, dict[str, float]]
-    joint_held_out: dict[str, float]
+    joint_all_in: dict[str, dict[str, float]]
+    """Filter → the combination chosen on all trials."""
+    joint_all_in_scores: dict[str, dict[str, float]]
+    joint_chosen: dict[str, dict[str, dict[str, float]]]
+    """Filter → held-out trial → the combination chosen on the other trials."""
+    joint_held_out: dict[str, dict[str, float]]
+
+    def names_of(self, filter: str) -> list[str]:
+        return [n for n in self.names if PARAMS[n].filter == filter]
 
 
 def run_study(
@@ -580,42 +668,64 @@ def run_study(
     groups: Mapping[str, str],
     samples: int | None = None,
 ) -> Study:
-    """The 1-D grids, their leave-one-out, and the joint choice (replays as needed)."""
+    """The 1-D grids, their leave-one-out, and the joint choice per filter (replays as
+    needed). Each parameter runs on its own filter, whatever sinsd's default is."""
     trials = [p.stem for p in paths]
     defaults = config_defaults(names)
+    grids = {n: full_grid(PARAMS[n].grid, defaults[n]) for n in names}
     for n in names:
-        if defaults[n] not in PARAMS[n].grid:
-            raise ValueError(f"{n}: default {defaults[n]:g} is not in the grid {PARAMS[n].grid}")
+        if grids[n] != PARAMS[n].grid:
+            runner.log(f"{n}: sinsd's default {defaults[n]:g} added to the grid {grids[n]}")
+    filters = list(dict.fromkeys(PARAMS[n].filter for n in names))
 
-    def run_for(path: Path, settings: Mapping[str, float]) -> Run:
-        return Run(path, canonical(settings, defaults), samples)
+    def run_for(path: Path, filter: str, settings: Mapping[str, float]) -> Run:
+        foreign = [k for k in settings if PARAMS[k].filter != filter]
+        if foreign:
+            raise ValueError(f"{', '.join(foreign)}: not a key of the {filter} filter")
+        return Run(path, filter, canonical(settings, defaults), samples)
 
-    grid_runs = [run_for(p, {n: v}) for n in names for v in PARAMS[n].grid for p in paths]
-    runner.ensure(grid_runs)
+    def grid_run(path: Path, name: str, value: float) -> Run:
+        return run_for(path, PARAMS[name].filter, {name: value})
+
+    runner.ensure([grid_run(p, n, v) for n in names for v in grids[n] for p in paths])
     tables = {
-        n: {v: {p.stem: runner.score(run_for(p, {n: v})) for p in paths} for v in PARAMS[n].grid}
+        n: {v: {p.stem: runner.score(grid_run(p, n, v)) for p in paths} for v in grids[n]}
         for n in names
     }
     loo = {n: leave_one_out(tables[n], trials, defaults[n]) for n in names}
 
-    all_in = joint_choice(tables, defaults, trials)
-    folds = joint_folds(tables, defaults, trials)
+    all_in: dict[str, dict[str, float]] = {}
+    folds: dict[str, dict[str, dict[str, float]]] = {}
+    for f in filters:  # a combination never mixes the filters' keys
+        own = {n: tables[n] for n in names if PARAMS[n].filter == f}
+        all_in[f] = joint_choice(own, defaults, trials)
+        folds[f] = joint_folds(own, defaults, trials)
     by_name = {p.stem: p for p in paths}
     runner.ensure(
-        [run_for(p, all_in) for p in paths] + [run_for(by_name[t], c) for t, c in folds.items()]
+        [run_for(p, f, all_in[f]) for f in filters for p in paths]
+        + [run_for(by_name[t], f, c) for f in filters for t, c in folds[f].items()]
     )
     return Study(
         trials=trials,
         groups=dict(groups),
         names=list(names),
+        filters=filters,
         defaults=defaults,
-        default_scores={p.stem: runner.score(run_for(p, {})) for p in paths},
+        grids=grids,
+        default_scores={
+            f: {p.stem: runner.score(run_for(p, f, {})) for p in paths} for f in filters
+        },
         tables=tables,
         loo=loo,
         joint_all_in=all_in,
-        joint_all_in_scores={p.stem: runner.score(run_for(p, all_in)) for p in paths},
+        joint_all_in_scores={
+            f: {p.stem: runner.score(run_for(p, f, all_in[f])) for p in paths} for f in filters
+        },
         joint_chosen=folds,
-        joint_held_out={t: runner.score(run_for(by_name[t], c)) for t, c in folds.items()},
+        joint_held_out={
+            f: {t: runner.score(run_for(by_name[t], f, c)) for t, c in folds[f].items()}
+            for f in filters
+        },
     )
 
 
@@ -669,77 +779,95 @@ def markdown_report(
         "Mean total attitude RMSE over the trials, degrees (the benchmark's metric). "
         "*All-in*: the grid value best on all trials, and its mean. *LOO*: each trial "
         "scored with the value best on the other trials, the mean of those held-out "
-        "scores. One parameter at a time, the others at their defaults.",
+        "scores. One parameter at a time, the others at their defaults. *Filter*: the "
+        f"`[attitude] filter` every run of the row used (sinsd's default: {default_filter()}).",
         "",
-        "| parameter | default | grid | default mean | all-in best | all-in mean "
+        "| parameter | filter | default | grid | default mean | all-in best | all-in mean "
         "| LOO mean | values chosen in the folds |",
-        "|---|---|---|---|---|---|---|---|",
+        "|---|---|---|---|---|---|---|---|---|",
     ]
-    for name in s.names:
-        r = s.loo[name]
-        grid = ", ".join(f"{v:g}" for v in PARAMS[name].grid)
-        folds = _fold_summary({t: f"{v:g}" for t, v in r.chosen.items()}, f"{r.all_in_value:g}")
-        lines.append(
-            f"| {_label(name)} | {r.default:g} | {grid} | {_f(r.default_mean)} | "
-            f"{r.all_in_value:g} | {_f(r.all_in_mean)} | **{_f(r.loo_mean)}** | {folds} |"
+    for f in s.filters:
+        for name in s.names_of(f):
+            r = s.loo[name]
+            grid = ", ".join(f"{v:g}" for v in s.grids[name])
+            chosen = {t: f"{v:g}" for t, v in r.chosen.items()}
+            folds = _fold_summary(chosen, f"{r.all_in_value:g}")
+            lines.append(
+                f"| {_label(name)} | {f} | {r.default:g} | {grid} | {_f(r.default_mean)} | "
+                f"{r.all_in_value:g} | {_f(r.all_in_mean)} | **{_f(r.loo_mean)}** | {folds} |"
+            )
+        all_in_combo = _combo(s.joint_all_in[f], s.defaults)
+        joint_folds_text = _fold_summary(
+            {t: _combo(c, s.defaults) for t, c in s.joint_chosen[f].items()}, all_in_combo
         )
-    all_in_combo = _combo(s.joint_all_in, s.defaults)
-    joint_folds_text = _fold_summary(
-        {t: _combo(c, s.defaults) for t, c in s.joint_chosen.items()}, all_in_combo
-    )
-    lines.append(
-        f"| joint, coordinate-wise | defaults | | {_f(mean_over(s.default_scores, s.trials))} | "
-        f"{all_in_combo} | {_f(mean_over(s.joint_all_in_scores, s.trials))} | "
-        f"**{_f(mean_over(s.joint_held_out, s.trials))}** | {joint_folds_text} |"
-    )
+        lines.append(
+            f"| joint, coordinate-wise | {f} | defaults | | "
+            f"{_f(mean_over(s.default_scores[f], s.trials))} | {all_in_combo} | "
+            f"{_f(mean_over(s.joint_all_in_scores[f], s.trials))} | "
+            f"**{_f(mean_over(s.joint_held_out[f], s.trials))}** | {joint_folds_text} |"
+        )
     lines += [
         "",
-        "Joint: within each fold every parameter is chosen on its own 1-D grid (the "
-        "others at their defaults), and the held-out trial is replayed with the "
-        "combination; the all-in combination is replayed on every trial.",
+        "Joint: within each fold every parameter of the filter is chosen on its own 1-D "
+        "grid (the others at their defaults), and the held-out trial is replayed with the "
+        "combination; the all-in combination is replayed on every trial. A combination "
+        "holds one filter's keys only.",
         "",
-        f"| by group | all ({n}) | undisturbed ({counts['undisturbed']}) "
+        f"| by group | filter | all ({n}) | undisturbed ({counts['undisturbed']}) "
         f"| disturbed ({counts['disturbed']}) |",
-        "|---|---|---|---|",
+        "|---|---|---|---|---|",
     ]
 
-    def row(label: str, scores: Mapping[str, float]) -> str:
+    def row(label: str, f: str, scores: Mapping[str, float]) -> str:
         m = group_means(scores, s.groups, s.trials)
-        return f"| {label} | {_f(m['all'])} | {_f(m['undisturbed'])} | {_f(m['disturbed'])} |"
+        return f"| {label} | {f} | {_f(m['all'])} | {_f(m['undisturbed'])} | {_f(m['disturbed'])} |"
 
-    lines.append(row("default", s.default_scores))
-    for name in s.names:
-        lines.append(row(f"LOO {PARAMS[name].short}", s.loo[name].held_out))
-    lines.append(row("LOO joint", s.joint_held_out))
-    lines.append(row(f"all-in joint ({all_in_combo})", s.joint_all_in_scores))
+    for f in s.filters:
+        lines.append(row("default", f, s.default_scores[f]))
+        for name in s.names_of(f):
+            lines.append(row(f"LOO {PARAMS[name].short}", f, s.loo[name].held_out))
+        lines.append(row("LOO joint", f, s.joint_held_out[f]))
+        combo = _combo(s.joint_all_in[f], s.defaults)
+        lines.append(row(f"all-in joint ({combo})", f, s.joint_all_in_scores[f]))
 
-    lines += [
-        "",
-        "Per fold (held-out trial): its default score, then per parameter the value chosen "
-        "on the other trials → the held-out score.",
-        "",
-        "| held out | default | "
-        + " | ".join(PARAMS[name].short for name in s.names)
-        + " | joint |",
-        "|---|---|" + "---|" * (len(s.names) + 1),
-    ]
-    for t in s.trials:
-        cells = [f"{s.loo[name].chosen[t]:g} → {_f(s.loo[name].held_out[t])}" for name in s.names]
-        joint = f"{_combo(s.joint_chosen[t], s.defaults)} → {_f(s.joint_held_out[t])}"
-        lines.append(f"| {t} | {_f(s.default_scores[t])} | " + " | ".join(cells) + f" | {joint} |")
+    for f in s.filters:
+        own = s.names_of(f)
+        lines += [
+            "",
+            f"Per fold, {f} filter (held-out trial): its default score, then per parameter "
+            "the value chosen on the other trials → the held-out score.",
+            "",
+            "| held out | filter | default | "
+            + " | ".join(PARAMS[name].short for name in own)
+            + " | joint |",
+            "|---|---|---|" + "---|" * (len(own) + 1),
+        ]
+        for t in s.trials:
+            cells = [f"{s.loo[name].chosen[t]:g} → {_f(s.loo[name].held_out[t])}" for name in own]
+            joint = f"{_combo(s.joint_chosen[f][t], s.defaults)} → {_f(s.joint_held_out[f][t])}"
+            lines.append(
+                f"| {t} | {f} | {_f(s.default_scores[f][t])} | "
+                + " | ".join(cells)
+                + f" | {joint} |"
+            )
 
     lines += ["", "Grid means (all / undisturbed / disturbed) and per-trial scores:", ""]
     for name in s.names:
         p = PARAMS[name]
+        added = (
+            ""
+            if s.grids[name] == p.grid
+            else f"; added to the declared grid {', '.join(f'{v:g}' for v in p.grid)}"
+        )
         lines += [
-            f"{_label(name)} (default {s.defaults[name]:g}: {p.why})",
+            f"{_label(name)}, {p.filter} filter (default {s.defaults[name]:g}: {p.why}{added})",
             "",
             "| value | mean | undisturbed | disturbed | "
             + " | ".join(_trial_id(t) for t in s.trials)
             + " |",
             "|---|---|---|---|" + "---|" * n,
         ]
-        for v in p.grid:
+        for v in s.grids[name]:
             m = group_means(s.tables[name][v], s.groups, s.trials)
             per = " | ".join(_f(s.tables[name][v][t]) for t in s.trials)
             mark = " (default)" if v == s.defaults[name] else ""
@@ -815,6 +943,22 @@ def provenance(runner: Runner, head_at_start: str) -> tuple[list[str], list[str]
     return lines, changed
 
 
+def parse_params(text: str) -> list[str]:
+    """``--params``: comma-separated group names and keys → keys (a group in its order)."""
+    names: list[str] = []
+    for item in (i.strip() for i in text.split(",")):
+        if item:
+            names += PARAM_GROUPS.get(item, (item,))
+    unknown = [n for n in names if n not in PARAMS]
+    if unknown or not names:
+        raise ValueError(
+            f"unknown {unknown}; choose from {', '.join(PARAM_GROUPS)}, {', '.join(PARAMS)}"
+        )
+    if len(set(names)) != len(names):
+        raise ValueError("a key is given twice")
+    return names
+
+
 def _parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
     p = argparse.ArgumentParser(
         description="Leave-one-trial-out for sinsd's tuned attitude parameters on BROAD.",
@@ -827,8 +971,10 @@ def _parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
     )
     p.add_argument(
         "--params",
-        default=",".join(DEFAULT_PARAMS),
-        help=f"comma-separated keys from {', '.join(PARAMS)} (default: %(default)s)",
+        default=default_filter(),
+        help=f"a group ({', '.join(PARAM_GROUPS)}) or comma-separated keys from "
+        f"{', '.join(PARAMS)}; groups and keys may be mixed (default: %(default)s, "
+        "sinsd's default filter)",
     )
     p.add_argument(
         "--workdir",
@@ -841,12 +987,10 @@ def _parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
         "--jobs", type=int, default=2, help="parallel sinsd replays (default: %(default)s)"
     )
     args = p.parse_args(argv)
-    names = [n.strip() for n in args.params.split(",") if n.strip()]
-    unknown = [n for n in names if n not in PARAMS]
-    if unknown or not names:
-        p.error(f"--params: unknown {unknown}; choose from {', '.join(PARAMS)}")
-    if len(set(names)) != len(names):
-        p.error("--params: a key is given twice")
+    try:
+        names = parse_params(args.params)
+    except ValueError as exc:
+        p.error(f"--params: {exc}")
     args.params = names
     if args.jobs < 1:
         p.error("--jobs must be >= 1")
