@@ -108,14 +108,14 @@ class EskfParams:
         doc="lowest accelerometer white-noise density assumed (ADIS16470 ≈ 1e-3)",
     )
     gyro_rate_error: float = param(
-        0.01,
+        0.003,
         unit="1/√Hz",
         ge=0,
         doc="relative angular-rate error the model lacks (scale factor, misalignment, "
         "g-sensitivity): attitude variance grows by (this·|ω|)² per second",
     )
     acc_rate_error: float = param(
-        0.01,
+        0.1,
         unit="1/√Hz",
         ge=0,
         doc="relative specific-force error the model lacks (scale factor, misalignment): "
@@ -128,10 +128,11 @@ class EskfParams:
         doc="linear acceleration always assumed while moving (what the filter cannot see)",
     )
     acc_dyn_weight: float = param(
-        3.0,
+        0.03,
         ge=0,
         doc="weight of the measured dynamics (| |f| − g |², per axis) in the gravity "
-        "measurement's noise; 3: the vertical part taken for all three axes",
+        "measurement's noise (3 would take the vertical part for all three axes; BROAD "
+        "chose 0.03, the rest of the dynamics being in the floor and the χ² test)",
     )
     acc_dyn_tau_s: float = param(
         1.0,
@@ -141,7 +142,7 @@ class EskfParams:
         "measurement is worth per second, and the low-pass of the estimated dynamics",
     )
     mag_heading_sigma_rad: float = param(
-        2.0 * DEG,
+        4.0 * DEG,
         unit="rad",
         gt=0,
         doc="heading error of a calibrated, undisturbed field (calibration, inhomogeneity)",
@@ -164,6 +165,14 @@ class EskfParams:
         gt=0,
         doc="a disturbed field that stays consistent with itself this long becomes the "
         "new reference",
+    )
+    mag_tilt: bool = param(
+        True,
+        doc="the field's heading residual may correct the tilt about north (by the slope "
+        "of the field, tan dip); off: heading only, its tilt sensitivity taken as noise. "
+        "On won on BROAD's handheld trials (1.84° against 2.20°); off keeps a magnetic "
+        "disturbance small enough to pass the norm and dip test from tilting a vehicle "
+        "whose velocity then runs away (simulated chairs)",
     )
     zupt_sigma_m_s: float = param(
         0.005, unit="m/s", gt=0, doc="velocity at a rest (sway, vibration), 1σ"
@@ -198,6 +207,14 @@ class EskfParams:
         le=0.999999,
         doc="χ² innovation test: an innovation less likely than this is down-weighted",
     )
+    rest_glide_max_s: float = param(
+        5.0,
+        unit="s",
+        gt=0,
+        doc="the longest a vehicle rolls with no measurable acceleration or vibration: a "
+        "rest proposed this long without a break is taken even against the filter's "
+        "velocity, whose variance is first widened by what the rest contradicts",
+    )
     rest_probability: float = param(
         0.99,
         gt=0.5,
@@ -211,6 +228,7 @@ class EskfParams:
 
 
 VEHICLE_KEYS = (
+    "mag_tilt",
     "planar",
     "nonholonomic",
     "constraint_sigma_m_s",
@@ -223,8 +241,8 @@ VEHICLE_KEYS = (
 VEHICLE_KINDS: dict[str, dict[str, bool | float]] = {
     "generic": {},
     "handheld": {"speed_sigma_m_s": 0.5},
-    "chair": {"planar": True},
-    "wheeled": {"planar": True, "nonholonomic": True},
+    "chair": {"planar": True, "mag_tilt": False},
+    "wheeled": {"planar": True, "nonholonomic": True, "mag_tilt": False},
 }
 """What ``[vehicle] kind`` presets over the defaults (keys left unset): ``generic`` no
 constraint; ``handheld`` a device that stays within arm's reach (zero-mean velocity,
@@ -278,7 +296,9 @@ class EskfCounters:
     mag_relearned: int = 0
     zupt: int = 0
     rest_refused: int = 0
-    """Rests the detector proposed and the filter's velocity contradicted."""
+    """Samples of a proposed rest that the filter's velocity contradicted."""
+    rest_forced: int = 0
+    """Rests taken against the velocity after ``rest_glide_max_s`` of proposal."""
 
 
 class ErrorStateFilter:
@@ -321,6 +341,7 @@ class ErrorStateFilter:
         self._cand_s = 0.0
         self._t_mag_prev_ns = -1
         self._dyn2 = 0.0
+        self._refused_s = 0.0
         # Buffers.
         self._Phi = np.eye(N_ERR)
         self._tmp = np.zeros((N_ERR, N_ERR))
@@ -489,11 +510,13 @@ class ErrorStateFilter:
 
     # -- measurements ------------------------------------------------------------
 
-    def _update(self, u: _Meas, gate: float | None) -> bool:
+    def _update(self, u: _Meas, gate: float | None, consider_ba: bool = False) -> bool:
         """Kalman update of δx with ``u.H, u.y, u.R``, injected into the nominal state.
 
         With ``gate``, an innovation beyond its χ² quantile is down-weighted (R scaled up
-        until it passes); returns False then."""
+        until it passes); returns False then. With ``consider_ba`` the accelerometer bias
+        is a consider state (Schmidt): its uncertainty widens the innovation but the
+        measurement does not move it, and its own covariance block is kept."""
         P = self.P
         np.matmul(P, u.H.T, out=u.PHt)
         np.matmul(u.H, u.PHt, out=u.S)
@@ -514,8 +537,12 @@ class ErrorStateFilter:
                 _lapack.inv(u.S, out=u.Sinv)
         np.matmul(u.PHt, u.Sinv, out=u.K)
         np.matmul(u.K, u.y, out=u.dx)
-        # P −= K (PHᵀ)ᵀ, symmetrised.
+        # P −= K (PHᵀ)ᵀ, symmetrised. For a consider b_a (gain rows zeroed) the Joseph
+        # form reduces to the same except in the b_a block, which stays.
         np.matmul(u.K, u.PHt.T, out=u.KS)
+        if consider_ba:
+            u.dx[BA].fill(0.0)
+            u.KS[BA, BA].fill(0.0)
         np.subtract(P, u.KS, out=P)
         np.add(P, P.T, out=self._tmp)
         np.multiply(self._tmp, self._half, out=P)
@@ -571,7 +598,9 @@ class ErrorStateFilter:
         u.R.fill(0.0)
         for i in range(3):
             u.R[i, i] = r
-        ok = self._update(u, self._gate[3])
+        # While moving, a body-fixed acceleration (centripetal, about a centre away from
+        # the sensor) looks exactly like accelerometer bias: only rests teach the bias.
+        ok = self._update(u, self._gate[3], consider_ba=not at_rest)
         self.counters.acc_used += ok
         self.counters.acc_downweighted += not ok
         return ok
@@ -613,9 +642,20 @@ class ErrorStateFilter:
             self.mag_dip_ref += k * (dip - self.mag_dip_ref)
         u = self._m1
         self.heading_model(m_n, m_up, m_h, u)
+        tilt_part = 0.0
+        if not p.mag_tilt:
+            # Heading only: the field's sensitivity to tilt (tan dip per radian about
+            # north) goes into its noise instead of moving the tilt.
+            h_t = self._v_b
+            np.subtract(u.H[0, TH], up, out=h_t)
+            np.matmul(P[TH, TH], h_t, out=self._h3)
+            tilt_part = _dot(h_t, self._h3)
+            u.H[0, TH] = up
         period = dt_s if 0.0 < dt_s < 1.0 else 0.01
         u.R[0, 0] = (
-            self.mag_r_white / (m_h * m_h) + p.mag_heading_sigma_rad**2 * 2.0 * p.mag_tau_s / period
+            self.mag_r_white / (m_h * m_h)
+            + p.mag_heading_sigma_rad**2 * 2.0 * p.mag_tau_s / period
+            + tilt_part
         )
         ok = self._update(u, self._gate[1])
         c.mag_used += ok
@@ -681,7 +721,7 @@ class ErrorStateFilter:
             self._cand_s = 0.0
             self.counters.mag_relearned += 1
 
-    def update_rest(self, omega_m_b: np.ndarray) -> bool:
+    def update_rest(self, omega_m_b: np.ndarray, dt_s: float) -> bool:
         """A proposed rest: zero velocity, tested; if it holds, zero angular rate too.
 
         Returns whether the rest was accepted."""
@@ -701,7 +741,15 @@ class ErrorStateFilter:
         np.matmul(u.y, u.Sinv, out=u.ySinv)
         if self._quad(u) > self._rest_gate:
             self.counters.rest_refused += 1
-            return False
+            self._refused_s += dt_s
+            if self._refused_s < p.rest_glide_max_s:
+                return False
+            # Too long to be a glide: the velocity is what is wrong.
+            P = self.P
+            for i in range(3):
+                P[3 + i, 3 + i] += float(self.v_n[i]) ** 2
+            self.counters.rest_forced += 1
+        self._refused_s = 0.0
         self._update(u, None)
         # Zero angular rate: the gyro reads its bias.
         H.fill(0.0)
@@ -715,6 +763,10 @@ class ErrorStateFilter:
         self._update(u, self._gate[3])
         self.counters.zupt += 1
         return True
+
+    def rest_ended(self) -> None:
+        """The detector sees motion: a refused rest proposal is over."""
+        self._refused_s = 0.0
 
     def update_constraints(self, dt_s: float) -> None:
         """The vehicle's pseudo-measurements (planar, non-holonomic, speed), if set."""

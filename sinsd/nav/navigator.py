@@ -579,8 +579,10 @@ class Navigator:
             ins.bridge_gap(dt_s)
             self._ins_invalid = True
         at_rest = False
-        if dr.at_rest:
-            at_rest = ins.update_rest(self._omega_b)
+        if not dr.at_rest:
+            ins.rest_ended()
+        else:
+            at_rest = ins.update_rest(self._omega_b, dt_s)
             if at_rest:
                 flags |= NavFlags.AT_REST | NavFlags.ZUPT
                 self._ins_invalid = False
