@@ -35,7 +35,7 @@ def test_defaults_and_navigator_params():
     p = cfg.navigation
     assert isinstance(p, NavigatorParams)
     assert p.frame == "enu"
-    assert p.filter == "article"
+    assert p.filter == "eskf"
     assert np.array_equal(p.C_bs_imu, np.eye(3))
     assert math.isclose(p.gating.mag_dip_tol_rad, math.radians(4.0))
     # The dataclass default is the file's default (2.9 °/s), not a second value.

@@ -57,7 +57,7 @@ def navigate(params, s):
 
 
 def chair():
-    return NavigatorParams(dead_reckoning=dead_reckoning_profile("chair"))
+    return NavigatorParams(filter="article", dead_reckoning=dead_reckoning_profile("chair"))
 
 
 def during(t, spans):
@@ -70,7 +70,7 @@ def test_pushes_are_dead_reckoned_and_every_rest_zeroes_the_velocity():
     # pulls the tilt while the filter's gain is still large).
     s = stream()
     t = (s.t_ns - s.t_ns[0]) * 1e-9
-    for params, tol in ((NavigatorParams(), 0.05), (chair(), 0.03)):
+    for params, tol in ((NavigatorParams(filter="article"), 0.05), (chair(), 0.03)):
         nav, p, v, _, flags = navigate(dataclasses.replace(params, align_max_s=2.0), s)
         assert nav.aligned and nav.counters.rests == 3  # after the one the alignment ended in
         rest = during(t, REST[1:])
@@ -89,7 +89,7 @@ def test_only_the_chair_profile_keeps_the_accelerometer_out_while_moving():
     _, _, _, _, flags = navigate(chair(), s)
     assert np.all(flags[moving] & NavFlags.ACC_WITHHELD)
     assert not np.any(flags[during(t, REST[1:])] & NavFlags.ACC_WITHHELD)
-    _, _, _, _, flags = navigate(NavigatorParams(), s)
+    _, _, _, _, flags = navigate(NavigatorParams(filter="article"), s)
     assert not np.any(flags & NavFlags.ACC_WITHHELD)
 
 
@@ -100,14 +100,14 @@ def test_planar_mode_keeps_the_height_at_zero():
     s = stream(bouncy, segments=turn)
     _, p, v, pvar, _ = navigate(chair(), s)
     assert np.all(p[:, 2] == 0.0) and np.all(v[:, 2] == 0.0) and np.all(pvar[:, 2] == 0.0)
-    _, p3, _, _, _ = navigate(NavigatorParams(), s)  # generic: 3-D
+    _, p3, _, _, _ = navigate(NavigatorParams(filter="article"), s)  # generic: 3-D
     assert np.max(np.abs(p3[:, 2])) > 0.1
 
 
 def test_position_variance_grows_while_moving_and_holds_at_rests():
     s = stream()
     t = (s.t_ns - s.t_ns[0]) * 1e-9
-    _, _, _, pvar, flags = navigate(NavigatorParams(), s)
+    _, _, _, pvar, flags = navigate(NavigatorParams(filter="article"), s)
     aligned = (flags & NavFlags.ALIGNED) > 0
     assert np.all(np.diff(pvar[aligned, 0]) >= 0.0)
     for a, b in REST[1:]:
@@ -139,13 +139,13 @@ def test_the_detector_ends_the_alignment_at_a_gentle_first_motion():
     gentle = [(5.0, 4.0, 0.15, (1, 0, 0))]
     s = vibrating(stream(gentle, seconds=12.0), gentle)
     t = (s.t_ns - s.t_ns[0]) * 1e-9
-    for params in (NavigatorParams(), chair()):
+    for params in (NavigatorParams(filter="article"), chair()):
         _, p, _, _, flags = navigate(params, s)
         assert 5.0 <= t[np.argmax(flags & NavFlags.ALIGNED)] < 5.4
         assert not np.any(flags[(t > 5.5) & (t < 8.0)] & NavFlags.AT_REST)
     # Navigated from its start, the push is all there (0.38 m).
     assert p[-1, 0] == pytest.approx(0.15 * 16 / (2 * math.pi), rel=0.05)
-    off = NavigatorParams(dead_reckoning=DeadReckoningParams(enabled=False))
+    off = NavigatorParams(filter="article", dead_reckoning=DeadReckoningParams(enabled=False))
     _, p, v, _, flags = navigate(off, s)
     assert not np.any(flags[t < 9.0] & NavFlags.ALIGNED)  # the push went into the average
     assert np.all(p == 0.0) and np.all(v == 0.0)
@@ -156,7 +156,8 @@ def test_dead_reckoning_step_creates_no_arrays(profile):
     turn = [(6.0, [0.0, 0.0, 0.0]), (2.0, [0.0, 0.0, math.pi / 4]), (7.0, [0.0, 0.0, 0.0])]
     s = stream(segments=turn)
     params = NavigatorParams(
-        dead_reckoning=dead_reckoning_profile(profile, const_vel=True, const_acc=True)
+        filter="article",
+        dead_reckoning=dead_reckoning_profile(profile, const_vel=True, const_acc=True),
     )
     nav = Navigator(params)
     # Through the pipeline, as the daemon runs it: its order and gap checks allocate

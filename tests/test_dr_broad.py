@@ -35,7 +35,7 @@ def test_the_first_break_zeroes_the_velocity_and_holds_the_position():
     trial = load_trial(TRIAL)
     n = round(90.0 * trial.rate_hz)  # the initial rest, the first bout, the first break
     trace = dr_trace.run_arrays(
-        NavigatorParams(),
+        NavigatorParams(filter="article"),
         trial.rate_hz,
         trial.omega_s_rad_s[:n],
         trial.f_s_m_s2[:n],

@@ -7,9 +7,11 @@ import math
 from types import SimpleNamespace
 
 import numpy as np
+import pytest
 from test_dead_reckoning import RATE, REST, chair, during, stream
 
-from sinsd.nav.navigator import Navigator
+from sinsd.nav.eskf import EskfParams
+from sinsd.nav.navigator import Navigator, NavigatorParams
 from sinsd.pipeline import NullSink, Pipeline
 from sinsd.samples import NavFlags
 from synthetic import imu_sample, mag_sample
@@ -54,17 +56,23 @@ def has(flags, flag):
     return (flags & int(flag)) > 0
 
 
-def test_a_long_gap_while_moving_freezes_position_and_invalidates_until_the_next_rest():
+def _eskf_chair():
+    return NavigatorParams(filter="eskf", eskf=EskfParams(planar=True, mag_tilt=False))
+
+
+@pytest.mark.parametrize("make", [chair, _eskf_chair], ids=["article", "eskf"])
+def test_a_long_gap_while_moving_freezes_position_and_invalidates_until_the_next_rest(make):
     # 1 s lost in the middle of the first push (4–7 s), at its fastest.
-    r = run_with_gap(5.0, 1.0)
+    r = run_with_gap(5.0, 1.0, make())
     nav, pipe, t, p, v, pvar, flags = r.nav, r.pipe, r.t, r.p, r.v, r.pvar, r.flags
     after = int(np.searchsorted(t, 6.0))
     before = after - 1
     assert pipe.counters.time_gaps == 1 and abs(pipe.gaps[0].length_s - 1.0) < 0.01
     assert nav.counters.gaps_bridged == 1
     assert has(flags[after], NavFlags.DR_INVALID) and has(flags[after], NavFlags.MISSED_INPUT)
-    # Frozen over the gap, not integrated with the old velocity for 1 s.
-    assert np.allclose(p[after], p[before], atol=1e-9)
+    # Frozen over the gap, not integrated with the old velocity for 1 s (> 0.3 m): the
+    # eskf's measurements of that step may still move it by their correlations (mm).
+    assert np.linalg.norm(p[after] - p[before]) < 0.005
     speed = float(np.linalg.norm(v[before]))
     assert speed > 0.3
     assert pvar[after][0] >= pvar[before][0] + (speed * 1.0) ** 2 * 0.99

@@ -31,7 +31,7 @@ def noisy(**kw):
 
 def test_static_alignment_gives_attitude_and_gyro_bias():
     s = rotating(200, 4.0, [], **noisy())
-    nav = Navigator(NavigatorParams(align_max_s=3.0))
+    nav = Navigator(NavigatorParams(filter="article", align_max_s=3.0))
     q, flags = run(nav, s)
     assert flags[-1] & NavFlags.ALIGNED
     assert angle_deg(q[-1], s.q_nb[-1]) < 0.3
@@ -40,7 +40,7 @@ def test_static_alignment_gives_attitude_and_gyro_bias():
 
 def test_rotation_tracked_with_bias_removed():
     s = rotating(200, 3.0, MOTION, **noisy())
-    nav = Navigator(NavigatorParams())
+    nav = Navigator(NavigatorParams(filter="article"))
     q, flags = run(nav, s)
     first = int(np.argmax(flags & NavFlags.ALIGNED))
     assert 190 <= first <= 610  # alignment ends at the first motion, after ≥ 1 s
@@ -50,7 +50,7 @@ def test_rotation_tracked_with_bias_removed():
 def test_converges_from_wrong_initial_attitude_static_and_rotating():
     for segments in ([(10, [0, 0, 0])], [(10, [0.2, 0.1, -0.3])]):
         s = rotating(200, 2.0, segments, **noisy())
-        nav = Navigator(NavigatorParams(align_max_s=2.0))
+        nav = Navigator(NavigatorParams(filter="article", align_max_s=2.0))
         k = 0
         while not nav.aligned:
             nav.push_mag(mag_sample(s, k))
@@ -78,7 +78,7 @@ def test_accelerometer_disturbance_is_gated():
         return np.array([5.0, 0.0, 0.0]) if 5.0 <= t < 7.0 else np.zeros(3)
 
     s = rotating(200, 3.0, [(6, [0.0, 0.0, 0.2])], f_extra_n=push, **noisy())
-    nav = Navigator(NavigatorParams())
+    nav = Navigator(NavigatorParams(filter="article"))
     q, flags = run(nav, s)
     t = (s.t_ns - s.t_ns[0]) * 1e-9
     inside = (t >= 5.0) & (t < 7.0)
@@ -96,7 +96,7 @@ def test_magnetic_disturbance_gives_tilt_only_and_heading_holds():
         return np.array([15.0, -10.0, 5.0]) if 5.0 <= t < 8.0 else np.zeros(3)
 
     s = rotating(200, 3.0, [(7, [0.0, 0.0, 0.3])], m_extra_n=magnet, **noisy())
-    nav = Navigator(NavigatorParams())
+    nav = Navigator(NavigatorParams(filter="article"))
     q, flags = run(nav, s)
     t = (s.t_ns - s.t_ns[0]) * 1e-9
     inside = (t >= 5.0) & (t < 8.0)
@@ -108,7 +108,9 @@ def test_magnetic_disturbance_gives_tilt_only_and_heading_holds():
     assert angle_deg(q[inside], s.q_nb[inside]).max() < 0.5
     # Without the gate the same disturbance drags the heading.
     loose = Navigator(
-        NavigatorParams(gating=GatingParams(mag_norm_tol_uT=1e3, mag_dip_tol_rad=3.0))
+        NavigatorParams(
+            filter="article", gating=GatingParams(mag_norm_tol_uT=1e3, mag_dip_tol_rad=3.0)
+        )
     )
     q2, _ = run(loose, s)
     assert angle_deg(q2[inside], s.q_nb[inside]).max() > 2.0
@@ -119,7 +121,7 @@ def test_lasting_field_change_recovers():
         return np.array([0.0, 8.0, -6.0]) if t >= 4.0 else np.zeros(3)
 
     s = rotating(100, 3.0, [(10, [0.0, 0.0, 0.1])], m_extra_n=new_site, **noisy())
-    nav = Navigator(NavigatorParams(gating=GatingParams(recovery_s=3.0)))
+    nav = Navigator(NavigatorParams(filter="article", gating=GatingParams(recovery_s=3.0)))
     _, flags = run(nav, s)
     t = (s.t_ns - s.t_ns[0]) * 1e-9
     assert np.any(flags & NavFlags.MAG_RECOVERED)
@@ -130,13 +132,13 @@ def test_lasting_field_change_recovers():
 
 def test_multi_rate_and_stale_magnetometer():
     s = rotating(400, 3.0, [(4, [0.1, 0.2, 0.3])], **noisy())
-    nav = Navigator(NavigatorParams())
+    nav = Navigator(NavigatorParams(filter="article"))
     q, flags = run(nav, s, mag_every=8)  # 50 Hz field, 400 Hz IMU
     aligned = flags & NavFlags.ALIGNED > 0
     assert np.sum((flags & NavFlags.MAG_USED) > 0) == pytest.approx(np.sum(aligned) / 8, abs=2)
     assert angle_deg(q[aligned], s.q_nb[aligned]).max() < 1.0
     # The field stops arriving: flagged stale, tilt-only.
-    nav2 = Navigator(NavigatorParams())
+    nav2 = Navigator(NavigatorParams(filter="article"))
     n = len(s.t_ns)
     for k in range(n):
         if k < n // 2:
@@ -149,7 +151,7 @@ def test_late_magnetometer_sample_dropped_and_counted():
     # Time order is the pipeline's job: it drops what does not advance; the navigator
     # drops a field sample that is too old at its IMU step.
     s = rotating(200, 2.0, [(1, [0, 0, 0.1])], **noisy())
-    nav = Navigator(NavigatorParams())
+    nav = Navigator(NavigatorParams(filter="article"))
     pipe = Pipeline(nav)
     pipe.feed(samples(s))
     t_last = int(s.t_ns[-1])
@@ -192,7 +194,7 @@ def test_time_gaps_are_flagged_as_missed_input():
     n = len(s.t_ns)
     drop = set(range(700, 703)) | set(range(800, 804))  # 4 and 5 periods apart
     drop |= {900, 901}  # 3 periods apart: not a gap
-    nav = Navigator(NavigatorParams())
+    nav = Navigator(NavigatorParams(filter="article"))
     sink = _Missed()
     pipe = Pipeline(nav, sink, imu_period_s=1 / 200)
     flags = {}
@@ -210,7 +212,7 @@ def test_time_gaps_are_flagged_as_missed_input():
         (int(s.t_ns[804]), pytest.approx(0.025)),
     ]
     # The navigator flags what the sample says, whoever set it (the driver's DATA_CNTR).
-    direct = Navigator(NavigatorParams())
+    direct = Navigator(NavigatorParams(filter="article"))
     for k in range(700):
         direct.push_mag(mag_sample(s, k))
         direct.step_imu(imu_sample(s, k))
@@ -222,8 +224,8 @@ def test_time_gaps_are_flagged_as_missed_input():
 @pytest.mark.parametrize("frame", ["ned", "initial"])
 def test_other_frames_differ_by_a_fixed_rotation(frame):
     s = rotating(200, 3.0, MOTION, **noisy())
-    q_enu, _ = run(Navigator(NavigatorParams(frame="enu")), s)
-    q_other, flags = run(Navigator(NavigatorParams(frame=frame)), s)
+    q_enu, _ = run(Navigator(NavigatorParams(filter="article", frame="enu")), s)
+    q_other, flags = run(Navigator(NavigatorParams(filter="article", frame=frame)), s)
     a = flags & NavFlags.ALIGNED > 0
     r = (
         Rotation.from_quat(q_other[a], scalar_first=True)
@@ -239,7 +241,7 @@ def test_other_frames_differ_by_a_fixed_rotation(frame):
 
 def test_navigator_step_creates_no_arrays():
     s = rotating(200, 2.0, [(3, [0.3, -0.2, 0.5])], **noisy())
-    nav = Navigator(NavigatorParams())
+    nav = Navigator(NavigatorParams(filter="article"))
     n = len(s.t_ns)
     rows = [(imu_sample(s, k), mag_sample(s, k)) for k in range(n)]
     for imu, mag in rows[:500]:
@@ -256,7 +258,7 @@ def test_navigator_step_creates_no_arrays():
 
 def test_observation_covariance_has_the_tilt_and_heading_variances():
     s = rotating(200, 2.0, [(1, [0, 0, 0.1])], **noisy())
-    nav = Navigator(NavigatorParams())
+    nav = Navigator(NavigatorParams(filter="article"))
     run(nav, s)
     nav._q_obs[:] = s.q_nb[-1]
     for tilt, head in ((1e-4, 4e-3), (10.0, 1e-4)):
@@ -280,7 +282,9 @@ def test_prediction_far_off_is_pulled_back_after_the_recovery_time():
     # 60° of tilt error: every accelerometer sample fails the direction gate, which
     # must open after recovery_s and let the filter converge.
     s = rotating(100, 2.0, [(12, [0, 0, 0])], **noisy())
-    nav = Navigator(NavigatorParams(align_max_s=2.0, gating=GatingParams(recovery_s=3.0)))
+    nav = Navigator(
+        NavigatorParams(filter="article", align_max_s=2.0, gating=GatingParams(recovery_s=3.0))
+    )
     k = 0
     while not nav.aligned:
         nav.push_mag(mag_sample(s, k))

@@ -68,8 +68,12 @@ MERGE_EVERY = 2
 """Every MERGE_EVERY-th magnetometer row is merged into the next IMU row."""
 
 CONFIG_TEXT = """\
-# Golden replay configuration (tools/golden_replay.py): the chair dead-reckoning profile,
-# so that the kinematic rules, the ZUPT and the accelerometer hold take part.
+# Golden replay configuration (tools/golden_replay.py): the article's filter with the chair
+# dead-reckoning profile, so that the kinematic rules, the ZUPT and the accelerometer hold
+# take part.
+
+[attitude]
+filter = "article"
 
 [dead_reckoning]
 profile = "chair"

@@ -68,7 +68,7 @@ class NavigatorParams:
         "frame at the end of the initial rest)",
     )
     filter: str = param(
-        "article",
+        "eskf",
         choices=FILTERS,
         doc="estimator: article (the article's attitude EKF, gates and dead-reckoning "
         "rules) or eskf (one error-state filter over attitude, velocity, position and biases)",
