@@ -250,3 +250,41 @@ def test_step_creates_no_arrays():
                 nav.push_mag(mag)
             nav.step_imu(imu)
     assert c.count == 0
+
+
+# -- vehicle pseudo-measurements, on the pushed-chair stream of test_dead_reckoning -------
+
+
+def _vehicle(**eskf) -> NavigatorParams:
+    return NavigatorParams(filter="eskf", eskf=EskfParams(gravity_m_s2=G, **eskf))
+
+
+def test_planar_constraint_holds_the_height():
+    """A vertical accelerometer bias that appears after the alignment lifts the track; no
+    vertical velocity (kind chair or wheeled) holds it down."""
+    from test_dead_reckoning import navigate, stream
+
+    s = stream()
+    s.f_b[s.t_ns - s.t_ns[0] > 3.5e9, 2] += 0.05  # after the alignment
+    _, p_free, *_ = navigate(_vehicle(), s)
+    _, p_planar, *_ = navigate(_vehicle(planar=True), s)
+    assert abs(p_free[-1, 2]) > 0.05
+    assert abs(p_planar[-1, 2]) < 0.3 * abs(p_free[-1, 2])
+
+
+def test_nonholonomic_constraint_stops_sideways_drift():
+    """Pushes along the body's forward axis with a lateral accelerometer bias: without the
+    constraint the track drifts sideways, with it (kind wheeled) it does not."""
+    from test_dead_reckoning import navigate, stream
+
+    plan = [(4.0, 3.0, 0.6, (1, 0, 0)), (8.0, 4.0, 0.5, (1, 0, 0))]
+    s = stream(plan=plan, seconds=14.0)
+    s.f_b[s.t_ns - s.t_ns[0] > 3.5e9, 1] += 0.04  # after the alignment
+    shift = sum(A * T**2 / (2 * math.pi) for _, T, A, _ in plan)
+    # A tight velocity model (1 % rate error), so that rests alone do not learn the bias.
+    _, p_free, *_ = navigate(_vehicle(planar=True, acc_rate_error=0.01), s)
+    _, p_nh, *_ = navigate(_vehicle(planar=True, nonholonomic=True, acc_rate_error=0.01), s)
+    lateral_free, lateral_nh = abs(p_free[-1, 1]), abs(p_nh[-1, 1])
+    assert lateral_free > 0.05
+    assert lateral_nh < 0.3 * lateral_free
+    assert abs(p_nh[-1, 0] - shift) < 0.05 * shift
