@@ -103,7 +103,8 @@ def run_one(
 ) -> Result:
     cal = _calibration(workdir)
     sensors, truth = dr_trace.simulated_chair(workdir, seed, duration_s)
-    params = dr_trace.navigator_params(cal)
+    # The article's dead-reckoning rules are what this table compares: its filter, pinned.
+    params = replace(dr_trace.navigator_params(cal), filter="article")
     trace = dr_trace.run_rows(replace(params, dead_reckoning=dr), _rows(str(sensors)))
     truth_p = dr_trace.chair_truth(truth, trace).p_n_m
     e = dr_trace.horizontal_errors(trace, truth_p)

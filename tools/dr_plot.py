@@ -59,7 +59,7 @@ def make_plots(seed: int, duration_s: float, workdir: Path, out: Path) -> list[P
     cal = dr_trace.tumble_calibration(workdir)
     sensors, truth_csv = dr_trace.simulated_chair(workdir, seed, duration_s)
     rows = tuple(read_sensor_csv(sensors))
-    base = dr_trace.navigator_params(cal)
+    base = replace(dr_trace.navigator_params(cal), filter="article")  # the article's rules
     chair_dr = dead_reckoning_profile("chair")
     # The same attitude (accelerometer held while moving), nothing else of dead reckoning.
     bare_dr = replace(
