@@ -461,7 +461,8 @@ def test_health_gathers_every_counter_into_one_status(tmp_path) -> None:
     assert s.rates_hz.imu_nominal == 200.0 and s.rates_hz.mag_nominal == pytest.approx(146.06, 1e-3)
     assert s.published.pose == len(poses) == math.ceil(pc.imu_admitted / 4)
     assert s.published.pose_decimation == 4
-    assert s.navigator == dataclasses.asdict(nav.counters) and s.navigator["imu_steps"] == pc.imu_in
+    assert s.navigator == nav.counter_values() and s.navigator["imu_steps"] == pc.imu_in
+    assert dataclasses.asdict(nav.counters).items() <= s.navigator.items()
     assert s.aligned is nav.aligned and s.state == ("running" if nav.aligned else "aligning")
     assert s.calibration.source == "the simulated world's ideal calibration"
     soft, hard = factory.ideal_calibration

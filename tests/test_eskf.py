@@ -288,3 +288,14 @@ def test_nonholonomic_constraint_stops_sideways_drift():
     assert lateral_free > 0.05
     assert lateral_nh < 0.3 * lateral_free
     assert abs(p_nh[-1, 0] - shift) < 0.05 * shift
+
+
+def test_counters_name_the_filters_own():
+    s = _poses(100)
+    nav = _eskf()
+    synthetic.run(nav, s)
+    values = nav.counter_values()
+    assert values["eskf_zupt"] == nav.ins.counters.zupt > 0
+    assert values["imu_steps"] == len(s.t_ns)
+    article = Navigator(NavigatorParams(filter="article")).counter_values()
+    assert not any(k.startswith("eskf_") for k in article)

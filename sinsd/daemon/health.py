@@ -257,7 +257,7 @@ class Health:
                 longest_gap_s=pc.longest_gap_s,
             ),
             mag=mag_health,
-            navigator=dataclasses.asdict(nav.counters),
+            navigator=nav.counter_values(),
             gating=st.Gating(
                 acc_rejected=ratio("acc_rejected", "steps"),
                 mag_applied=ratio("mag_applied", "mag"),

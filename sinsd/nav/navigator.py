@@ -32,6 +32,7 @@ reckoning off, ``v_n_m_s`` and ``p_n_m`` stay zero.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass, field
 
@@ -245,6 +246,14 @@ class Navigator:
     def gyro_bias_b_rad_s(self) -> np.ndarray:
         """The gyro bias in use, body axes, rad/s."""
         return self.ins.b_g if self._eskf else self._gyro_bias
+
+    def counter_values(self) -> dict[str, int]:
+        """Every counter by name: ``NavCounters``, and the error-state filter's (``eskf_``
+        prefix) when it is the estimator."""
+        out = dataclasses.asdict(self.counters)
+        if self._eskf:
+            out.update({f"eskf_{k}": v for k, v in dataclasses.asdict(self.ins.counters).items()})
+        return out
 
     def reset(self) -> None:
         """Start over: redo the initial alignment (position will restart at zero)."""

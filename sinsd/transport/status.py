@@ -175,7 +175,8 @@ class Status:
     imu: ImuHealth = field(default_factory=ImuHealth)
     mag: MagHealth | None = None
     navigator: dict[str, int] = field(default_factory=dict)
-    """The navigator's counters (``NavCounters``)."""
+    """The navigator's counters (``NavCounters``; with the error-state filter also its
+    own, prefixed ``eskf_``: rests refused and forced, field disturbed and re-learned)."""
     gating: Gating = field(default_factory=Gating)
     latency_us: Latency = field(default_factory=Latency)
     """Data-ready edge to publication."""
