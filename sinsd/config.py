@@ -521,7 +521,7 @@ SECTIONS: Mapping[str, tuple[_Part, ...]] = MappingProxyType(
                     "frame",
                     "align_min_s",
                     "align_max_s",
-                    "align_gyro_tol_rad_s",
+                    "align_angle_tol_rad",
                     "align_acc_tol_m_s2",
                     "mag_max_age_s",
                     "max_gap_s",
@@ -593,6 +593,7 @@ SECTION_DOCS: Mapping[str, str] = MappingProxyType(
 
 RENAMED: Mapping[str, str] = MappingProxyType(
     {
+        "navigation.align_gyro_tol_deg_s": "navigation.align_angle_tol_deg",
         "dead_reckoning.rest_factor": "dead_reckoning.rest_enter_factor",
         "dead_reckoning.motion_factor": "dead_reckoning.rest_exit_factor",
         "dead_reckoning.drift": "dead_reckoning.drift_enabled",

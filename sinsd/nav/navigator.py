@@ -102,11 +102,13 @@ class NavigatorParams:
     align_max_s: float = param(
         30.0, unit="s", gt=0, doc="alignment ends after this long at rest; READY=1 follows"
     )
-    align_gyro_tol_rad_s: float = param(
-        math.radians(2.9),
-        unit="rad/s",
+    align_angle_tol_rad: float = param(
+        math.radians(3.0),
+        unit="rad",
         gt=0,
-        doc="a gyro axis this far from its running mean is motion during the alignment",
+        doc="the body turned this far about an axis (the gyro integrated about its running "
+        "mean) is motion during the alignment; sway at rest (≤ 1° in the scenario family) "
+        "stays below it, where its rate (up to 13 °/s) would not",
     )
     align_acc_tol_m_s2: float = param(
         0.5,
@@ -261,6 +263,9 @@ class Navigator:
         self._acc_f = _Accumulator()
         self._acc_w = _Accumulator()
         self._acc_m = _Accumulator()
+        self._align_angle = [0.0, 0.0, 0.0]
+        """The gyro integrated over the alignment, rad (its bias drift taken out when used)."""
+        self._align_t_s = 0.0
         self._align_t0_ns = -1
         self._align_noise_set = False
         self._align_rest_seen = False
@@ -331,10 +336,17 @@ class Navigator:
         self._mag_pending = False
         aw, af = self._acc_w, self._acc_f
         moving = False
+        if aw.n > 0:
+            dt_s = dt_ns * 1e-9
+            self._align_t_s += dt_s
+            w, integ = self._omega_b, self._align_angle
+            for i in range(3):
+                integ[i] += float(w[i]) * dt_s
         if aw.n >= 10:
             mw, mf = aw.mean(), af.mean()
+            turned = max(abs(integ[i] - self._align_t_s * float(mw[i])) for i in range(3))
             moving = (
-                float(np.max(np.abs(self._omega_b - mw))) > p.align_gyro_tol_rad_s
+                turned > p.align_angle_tol_rad
                 or float(np.linalg.norm(self._f_b - mf)) > p.align_acc_tol_m_s2
             )
         duration_s = (t_ns - self._align_t0_ns) * 1e-9
@@ -348,6 +360,7 @@ class Navigator:
                 return
             self.counters.alignment_restarts += 1
             self._acc_f, self._acc_w, self._acc_m = _Accumulator(), _Accumulator(), _Accumulator()
+            self._align_angle, self._align_t_s = [0.0, 0.0, 0.0], 0.0
             self._align_t0_ns = t_ns
             self._align_noise_set = self._align_rest_seen = False
         self._acc_w.add(self._omega_b)
