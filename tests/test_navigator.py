@@ -306,3 +306,16 @@ def test_prediction_far_off_is_pulled_back_after_the_recovery_time():
     rec = t[np.argmax(flags & NavFlags.ACC_RECOVERED)]
     assert 2.9 <= rec <= 3.2
     assert max(errs[-100:]) < 1.0
+
+
+@pytest.mark.parametrize("estimator", ["article", "eskf"])
+def test_alignment_completes_while_the_body_sways(estimator):
+    """1° of sway at 2 Hz (8 °/s, beyond the old 2.9 °/s rate test) is rest to the alignment."""
+    rate = np.radians(8.0)
+    sway = [(0.125, [rate, 0, 0])] + [(0.25, [(-1) ** (k + 1) * rate, 0, 0]) for k in range(24)]
+    s = rotating(200, 0.0, [*sway, (1.0, [0, 0, np.radians(10.0)])], **noisy())
+    nav = Navigator(NavigatorParams(filter=estimator, align_max_s=30.0))
+    _, flags = run(nav, s)
+    first = int(np.argmax(flags & NavFlags.ALIGNED))
+    assert flags[-1] & NavFlags.ALIGNED
+    assert first / 200 < 6.3  # before the end of the sway and the turn
