@@ -525,21 +525,14 @@ class Navigator:
                 flags |= NavFlags.ACC_REJECTED
 
         mag_ok = False
-        if self._mag_pending:
-            age_ns = t_ns - self._mag_t_ns
-            if age_ns >= 0:
-                self._mag_pending = False
-                if age_ns > self._age_limit_ns:
-                    c.mag_stale += 1
-                elif self._mag_enabled:
-                    self._mag_forward(age_ns * 1e-9)
-                    mag_ok, mag_rec = gating.check_mag(t_ns, self._m_b, self._up_b)
-                    if mag_rec:
-                        flags |= NavFlags.MAG_RECOVERED
-                        self._relearn_field_reference()
-                    if not mag_ok:
-                        c.mag_rejected += 1
-                        flags |= NavFlags.MAG_REJECTED
+        if self._take_mag(t_ns):
+            mag_ok, mag_rec = gating.check_mag(t_ns, self._m_b, self._up_b)
+            if mag_rec:
+                flags |= NavFlags.MAG_RECOVERED
+                self._relearn_field_reference()
+            if not mag_ok:
+                c.mag_rejected += 1
+                flags |= NavFlags.MAG_REJECTED
         if t_ns - self._mag_t_ns > self._age_limit_ns and self._mag_enabled:
             flags |= NavFlags.MAG_STALE
 
@@ -615,21 +608,14 @@ class Navigator:
         else:
             c.acc_rejected += 1
             flags |= NavFlags.ACC_REJECTED | NavFlags.ACC_USED
-        if self._mag_pending:
-            age_ns = t_ns - self._mag_t_ns
-            if age_ns >= 0:
-                self._mag_pending = False
-                if age_ns > self._age_limit_ns:
-                    c.mag_stale += 1
-                elif self._mag_enabled:
-                    self._mag_forward(age_ns * 1e-9)
-                    used = ins.update_mag(t_ns, self._m_b)
-                    if used >= 0:
-                        c.mag_applied += 1
-                        flags |= NavFlags.MAG_USED
-                    if used <= 0:
-                        c.mag_rejected += 1
-                        flags |= NavFlags.MAG_REJECTED
+        if self._take_mag(t_ns):
+            used = ins.update_mag(t_ns, self._m_b)
+            if used >= 0:
+                c.mag_applied += 1
+                flags |= NavFlags.MAG_USED
+            if used <= 0:
+                c.mag_rejected += 1
+                flags |= NavFlags.MAG_REJECTED
         if t_ns - self._mag_t_ns > self._age_limit_ns and self._mag_enabled:
             flags |= NavFlags.MAG_STALE
         if not at_rest:
@@ -644,6 +630,23 @@ class Navigator:
         ins.position_variance_n(sol.p_var_m2)
         sol.flags = flags
         return sol
+
+    def _take_mag(self, t_ns: int) -> bool:
+        """Whether a field sample is due at this step: not older than the age limit (else
+        counted stale) and carried forward to ``t_ns`` in ``_m_b``."""
+        if not self._mag_pending:
+            return False
+        age_ns = t_ns - self._mag_t_ns
+        if age_ns < 0:
+            return False
+        self._mag_pending = False
+        if age_ns > self._age_limit_ns:
+            self.counters.mag_stale += 1
+            return False
+        if not self._mag_enabled:
+            return False
+        self._mag_forward(age_ns * 1e-9)
+        return True
 
     def _mag_forward(self, age_s: float) -> None:
         """Carry the field sample to the IMU step time: dm_b/dt = −ω × m_b."""
