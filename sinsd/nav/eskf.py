@@ -265,6 +265,13 @@ def _skew(v: np.ndarray, out: np.ndarray) -> None:
     out[2, 0], out[2, 1] = -y, x
 
 
+def _colored(sigma2: float, tau_s: float, dt_s: float) -> float:
+    """Per-sample variance equivalent to a disturbance of variance ``sigma2`` correlated
+    over ``tau_s``, measured every ``dt_s``: worth the same per second at every rate, and
+    never more than one independent sample's worth."""
+    return sigma2 * max(2.0 * tau_s / dt_s, 1.0) if dt_s > 0.0 else sigma2
+
+
 class _Meas:
     """Work buffers of an m-dimensional measurement: H (m×15), y, R and the gain."""
 
@@ -282,6 +289,20 @@ class _Meas:
         self.KS = np.zeros((N_ERR, N_ERR))
         self.dx = np.zeros(N_ERR)
         self.ySinv = np.zeros(m)
+
+    def diagonal_R(self, r: float) -> None:
+        """R = r·I."""
+        self.R.fill(0.0)
+        for i in range(self.m):
+            self.R[i, i] = r
+
+    @classmethod
+    def selecting(cls, slots: slice) -> _Meas:
+        """A 3-dimensional measurement of the state slots ``slots`` (H fixed)."""
+        u = cls(3)
+        for i in range(3):
+            u.H[i, slots.start + i] = 1.0
+        return u
 
 
 @dataclass(slots=True)
@@ -327,9 +348,12 @@ class ErrorStateFilter:
         # Coefficients.
         self._gate = {m: chi2_quantile(p.gate_probability, m) for m in (1, 2, 3)}
         self._rest_gate = chi2_quantile(p.rest_probability, 3)
-        self._mag_gate = chi2_quantile(p.gate_probability, 2)
         self._q_gyro = p.gyro_noise_floor_rad_s_rthz**2
         self._q_acc = p.acc_noise_floor_m_s2_rthz**2
+        self._q_bg = p.gyro_bias_walk_rad_s**2
+        self._q_ba = p.acc_bias_walk_m_s3**2
+        self._gyro_err2 = p.gyro_rate_error**2
+        self._acc_err2 = p.acc_rate_error**2
         self._r_acc = 0.0
         self._r_gyro = 0.0
         # Field reference.
@@ -362,7 +386,10 @@ class ErrorStateFilter:
         self._v_b = np.zeros(3)
         self._sk = np.zeros((3, 3))
         self._m1, self._m2, self._m3 = _Meas(1), _Meas(2), _Meas(3)
-        self._Qd = np.zeros(N_ERR)
+        self._zero_v = _Meas.selecting(VEL)
+        """Zero velocity (a rest, or the handheld speed spread): H = [0 I 0 0 0]."""
+        self._zero_w = _Meas.selecting(BG)
+        """Zero angular rate at a rest, the gyro reading its bias: H = [0 0 0 I 0]."""
         self._half = np.full((), 0.5)
         self._k = np.zeros(())
         """A scalar operand (a Python float would become a new 0-d array per call)."""
@@ -420,7 +447,7 @@ class ErrorStateFilter:
         P[TH, TH] *= head0**2 - tilt0**2
         for i in range(3):
             P[i, i] += tilt0**2
-            P[6 + i, 6 + i] = 1e-6
+            P[6 + i, 6 + i] = 1e-6  # position: zero by definition, 1 mm for conditioning
             P[3 + i, 3 + i] = p.zupt_sigma_m_s**2
             P[9 + i, 9 + i] = p.gyro_bias_sigma_rad_s**2 + self._r_gyro / max(n_rest, 1)
             P[12 + i, 12 + i] = p.acc_bias_sigma_m_s2**2
@@ -431,7 +458,7 @@ class ErrorStateFilter:
         self._t_mag_prev_ns = -1
         # The rest's mean specific force (noise of a mean) ties tilt to the bias: one
         # gravity update at rest puts the correlation into P that the first motion
-        # resolves. Heading from the mean field the same way.
+        # resolves.
         self._rest_gravity(f_rest_b, self._r_acc / max(n_rest, 1))
 
     # -- prediction --------------------------------------------------------------
@@ -464,15 +491,15 @@ class ErrorStateFilter:
         np.multiply(self._h3, k, out=self._h3)
         self.p_n += self._h3
         # Dynamics seen, from what tilt cannot fake: | |f| − g |, the vertical part of
-        # the linear acceleration, taken for each of three axes; low-passed over the
-        # disturbance's correlation time.
+        # the linear acceleration, weighted and low-passed over the disturbance's
+        # correlation time.
         lp = min(dt_s / self.params.acc_dyn_tau_s, 1.0)
         dn = math.sqrt(_dot(f, f)) - self.g
         self._dyn2 += lp * (self.params.acc_dyn_weight * dn * dn - self._dyn2)
         self._propagate(dt_s)
 
     def _propagate(self, dt_s: float) -> None:
-        p, Phi, C = self.params, self._Phi, self._C
+        Phi, C = self._Phi, self._C
         k = self._k
         k[()] = -dt_s
         np.multiply(C, k, out=Phi[TH, BG])
@@ -485,9 +512,9 @@ class ErrorStateFilter:
         np.matmul(self._tmp, Phi.T, out=self.P)
         w2 = _dot(self.omega_b, self.omega_b)
         a2 = _dot(self.a_n, self.a_n)
-        qg = (self._q_gyro + p.gyro_rate_error**2 * w2) * dt_s
-        qa = (self._q_acc + p.acc_rate_error**2 * a2) * dt_s
-        qbg, qba = p.gyro_bias_walk_rad_s**2 * dt_s, p.acc_bias_walk_m_s3**2 * dt_s
+        qg = (self._q_gyro + self._gyro_err2 * w2) * dt_s
+        qa = (self._q_acc + self._acc_err2 * a2) * dt_s
+        qbg, qba = self._q_bg * dt_s, self._q_ba * dt_s
         P = self.P
         for i in range(3):
             P[i, i] += qg
@@ -582,9 +609,7 @@ class ErrorStateFilter:
         self._f_m[:] = f_b
         u = self._m3
         self.gravity_model(u)
-        u.R.fill(0.0)
-        for i in range(3):
-            u.R[i, i] = r
+        u.diagonal_R(r)
         self._update(u, None)
 
     def update_gravity(self, dt_s: float, at_rest: bool) -> bool:
@@ -594,10 +619,7 @@ class ErrorStateFilter:
         p, u = self.params, self._m3
         self.gravity_model(u)
         dyn2 = self._dyn2 if at_rest else self._dyn2 + p.acc_dyn_floor_m_s2**2
-        r = self._r_acc + dyn2 * 2.0 * p.acc_dyn_tau_s / dt_s
-        u.R.fill(0.0)
-        for i in range(3):
-            u.R[i, i] = r
+        u.diagonal_R(self._r_acc + _colored(dyn2, p.acc_dyn_tau_s, dt_s))
         # While moving, a body-fixed acceleration (centripetal, about a centre away from
         # the sensor) looks exactly like accelerometer bias: only rests teach the bias.
         ok = self._update(u, self._gate[3], consider_ba=not at_rest)
@@ -608,7 +630,7 @@ class ErrorStateFilter:
     def update_mag(self, t_ns: int, m_b: np.ndarray) -> int:
         """A field sample (body axes, µT, at this step's time) as a heading measurement.
 
-        Returns 1 used, 0 down-weighted, −1 disturbed (not used)."""
+        Returns 1 used, 0 down-weighted, −1 not used (disturbed, or the first sample)."""
         p, c = self.params, self.counters
         dt_s = (t_ns - self._t_mag_prev_ns) * 1e-9 if self._t_mag_prev_ns >= 0 else 0.0
         self._t_mag_prev_ns = t_ns
@@ -631,7 +653,7 @@ class ErrorStateFilter:
         s_n = p.mag_norm_sigma * self.mag_norm_ref
         s_d2 = p.mag_dip_sigma_rad**2 + tilt_var
         d2 = (norm - self.mag_norm_ref) ** 2 / (s_n * s_n) + (dip - self.mag_dip_ref) ** 2 / s_d2
-        if d2 > self._mag_gate:
+        if d2 > self._gate[2]:
             c.mag_disturbed += 1
             self._candidate(norm, dip, dt_s, s_n * s_n, s_d2)
             return -1
@@ -640,6 +662,8 @@ class ErrorStateFilter:
             k = min(dt_s / p.mag_ref_tau_s, 1.0)
             self.mag_norm_ref += k * (norm - self.mag_norm_ref)
             self.mag_dip_ref += k * (dip - self.mag_dip_ref)
+        if dt_s <= 0.0:
+            return -1  # the first sample after the alignment: its period is not known yet
         u = self._m1
         self.heading_model(m_n, m_up, m_h, u)
         tilt_part = 0.0
@@ -651,10 +675,9 @@ class ErrorStateFilter:
             np.matmul(P[TH, TH], h_t, out=self._h3)
             tilt_part = _dot(h_t, self._h3)
             u.H[0, TH] = up
-        period = dt_s if 0.0 < dt_s < 1.0 else 0.01
         u.R[0, 0] = (
             self.mag_r_white / (m_h * m_h)
-            + p.mag_heading_sigma_rad**2 * 2.0 * p.mag_tau_s / period
+            + _colored(p.mag_heading_sigma_rad**2, p.mag_tau_s, dt_s)
             + tilt_part
         )
         ok = self._update(u, self._gate[1])
@@ -709,10 +732,11 @@ class ErrorStateFilter:
             self._cand_norm, self._cand_dip, self._cand_s = norm, dip, 1e-9
             return
         d2 = (norm - self._cand_norm) ** 2 / s_n2 + (dip - self._cand_dip) ** 2 / s_d2
-        if d2 > self._mag_gate:
+        if d2 > self._gate[2]:
             self._cand_norm, self._cand_dip, self._cand_s = norm, dip, 1e-9
             return
-        k = min(dt_s / 1.0, 1.0) if dt_s > 0 else 0.0
+        # The candidate follows the disturbed field over the field's correlation time.
+        k = min(dt_s / p.mag_tau_s, 1.0)
         self._cand_norm += k * (norm - self._cand_norm)
         self._cand_dip += k * (dip - self._cand_dip)
         self._cand_s += dt_s
@@ -725,16 +749,9 @@ class ErrorStateFilter:
         """A proposed rest: zero velocity, tested; if it holds, zero angular rate too.
 
         Returns whether the rest was accepted."""
-        p, u = self.params, self._m3
-        H = u.H
-        H.fill(0.0)
-        for i in range(3):
-            H[i, 3 + i] = 1.0
+        p, u = self.params, self._zero_v
         np.negative(self.v_n, out=u.y)
-        r = p.zupt_sigma_m_s**2
-        u.R.fill(0.0)
-        for i in range(3):
-            u.R[i, i] = r
+        u.diagonal_R(p.zupt_sigma_m_s**2)
         S = u.S
         np.add(self.P[VEL, VEL], u.R, out=S)
         _lapack.inv(S, out=u.Sinv)
@@ -751,16 +768,10 @@ class ErrorStateFilter:
             self.counters.rest_forced += 1
         self._refused_s = 0.0
         self._update(u, None)
-        # Zero angular rate: the gyro reads its bias.
-        H.fill(0.0)
-        for i in range(3):
-            H[i, 9 + i] = 1.0
-        np.subtract(omega_m_b, self.b_g, out=u.y)
-        r = self._r_gyro + p.zaru_sigma_rad_s**2
-        u.R.fill(0.0)
-        for i in range(3):
-            u.R[i, i] = r
-        self._update(u, self._gate[3])
+        w = self._zero_w
+        np.subtract(omega_m_b, self.b_g, out=w.y)
+        w.diagonal_R(self._r_gyro + p.zaru_sigma_rad_s**2)
+        self._update(w, self._gate[3])
         self.counters.zupt += 1
         return True
 
@@ -774,28 +785,19 @@ class ErrorStateFilter:
         if p.nonholonomic:
             u = self._m2
             self.nonholonomic_model(u)
-            r = p.constraint_sigma_m_s**2 * 2.0 * p.constraint_tau_s / dt_s
-            u.R.fill(0.0)
-            u.R[0, 0] = u.R[1, 1] = r
+            u.diagonal_R(_colored(p.constraint_sigma_m_s**2, p.constraint_tau_s, dt_s))
             self._update(u, self._gate[2])
         elif p.planar:
             u = self._m1
             u.H.fill(0.0)
             u.H[0, VEL] = self.up_n
             u.y[0] = -_dot(self.v_n, self.up_n)
-            u.R[0, 0] = p.constraint_sigma_m_s**2 * 2.0 * p.constraint_tau_s / dt_s
+            u.R[0, 0] = _colored(p.constraint_sigma_m_s**2, p.constraint_tau_s, dt_s)
             self._update(u, self._gate[1])
         if p.speed_sigma_m_s is not None:
-            u = self._m3
-            H = u.H
-            H.fill(0.0)
-            for i in range(3):
-                H[i, 3 + i] = 1.0
+            u = self._zero_v
             np.negative(self.v_n, out=u.y)
-            r = p.speed_sigma_m_s**2 * 2.0 * p.speed_tau_s / dt_s
-            u.R.fill(0.0)
-            for i in range(3):
-                u.R[i, i] = r
+            u.diagonal_R(_colored(p.speed_sigma_m_s**2, p.speed_tau_s, dt_s))
             self._update(u, self._gate[3])
 
     def bridge_gap(self, gap_s: float) -> None:
