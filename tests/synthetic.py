@@ -1,7 +1,10 @@
 """Synthetic IMU + magnetometer streams with exact truth, built on scipy rotations.
 
 Rotation-only motion about a fixed point: body rates piecewise constant, so the
-true attitude is exactly q_{k+1} = q_k ⊗ exp(ω T). Nav frame ENU.
+true attitude is exactly q_k = q_{k−1} ⊗ exp(ω_k T), ω_k the rate over the period
+that sample k ends. As on an IMU whose outputs average their period (the ADIS16470's
+decimation filter), the specific force of sample k is its mean over that period.
+Nav frame ENU.
 """
 
 from __future__ import annotations
@@ -15,6 +18,8 @@ from scipy.spatial.transform import Rotation
 from sinsd.samples import ImuSample, MagSample
 
 G = 9.80665
+_SUB = 8
+"""Points per period in the mean of the specific force."""
 M_N_UT = np.array([0.0, 20.0, -45.0])  # ENU: north and down components, µT
 
 
@@ -55,8 +60,9 @@ def rotating(
     rot = q0 if q0 is not None else Rotation.identity()
     rots = []
     for k in range(n):
+        if k:
+            rot = rot * Rotation.from_rotvec(omegas[k] * dt)
         rots.append(rot)
-        rot = rot * Rotation.from_rotvec(omegas[k] * dt)
     R = Rotation.concatenate(rots)
     t_s = np.arange(n) * dt
     f_n = np.tile([0.0, 0.0, G], (n, 1))
@@ -65,7 +71,13 @@ def rotating(
         f_n = f_n + np.array([f_extra_n(t) for t in t_s])
     if m_extra_n is not None:
         m_n = m_n + np.array([m_extra_n(t) for t in t_s])
-    f_b = R.inv().apply(f_n) + acc_sigma * rng.standard_normal((n, 3))
+    # Mean of f over each period: body axes turn back by ω (1 − u) T at fraction u.
+    sub = (np.arange(_SUB) + 0.5) / _SUB
+    f_b = np.zeros((n, 3))
+    for u in sub:
+        back = Rotation.from_rotvec(-omegas * ((1.0 - u) * dt))
+        f_b += (R * back).inv().apply(f_n)
+    f_b = f_b / _SUB + acc_sigma * rng.standard_normal((n, 3))
     m_b = R.inv().apply(m_n) + mag_sigma * rng.standard_normal((n, 3))
     w_b = omegas + np.asarray(gyro_bias) + gyro_sigma * rng.standard_normal((n, 3))
     q = R.as_quat(scalar_first=True)

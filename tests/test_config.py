@@ -38,10 +38,10 @@ def test_defaults_and_navigator_params():
     assert p.filter == "eskf"
     assert np.array_equal(p.C_bs_imu, np.eye(3))
     assert math.isclose(p.gating.mag_dip_tol_rad, math.radians(4.0))
-    # The dataclass default is the file's default (2.9 °/s), not a second value.
+    # The dataclass default is the file's default (1.5°), not a second value.
     assert p.align_angle_tol_rad == NavigatorParams().align_angle_tol_rad
-    assert math.isclose(p.align_angle_tol_rad, math.radians(3.0))
-    assert config.to_document(cfg)["navigation"]["align_angle_tol_deg"] == pytest.approx(3.0)
+    assert math.isclose(p.align_angle_tol_rad, math.radians(1.5))
+    assert config.to_document(cfg)["navigation"]["align_angle_tol_deg"] == pytest.approx(1.5)
 
 
 def test_values_are_converted_and_validated(tmp_path):

@@ -299,3 +299,94 @@ def test_counters_name_the_filters_own():
     assert values["imu_steps"] == len(s.t_ns)
     article = Navigator(NavigatorParams(filter="article")).counter_values()
     assert not any(k.startswith("eskf_") for k in article)
+
+
+# -- rests: what the detector proposes, the filter decides ---------------------------------
+
+
+def _sway(amplitude_deg: float, hz: float, seconds: float) -> list:
+    """Triangle-wave sway about body x and y (rate segments), zero net rotation."""
+    rate = math.radians(amplitude_deg) * 4.0 * hz
+    quarter, half = 0.25 / hz, 0.5 / hz
+    seg = [(quarter, [rate, 0.5 * rate, 0.0])]
+    for k in range(round(seconds * hz) - 1):
+        sign = (-1) ** (k + 1)
+        seg.append((half, [sign * rate, sign * 0.5 * rate, 0.0]))
+    seg.append((quarter, [(-1) ** round(seconds * hz) * rate, 0.0, 0.0]))
+    return seg
+
+
+def test_a_steady_braking_is_not_taken_for_a_rest():
+    """0.3 m/s² for 2 s, then braking at 0.3 m/s² to a stop: a constant specific force
+    turned off gravity looks like rest to the detector (no vibration, no change) while
+    the speed is still low; the filter's acceleration test refuses it."""
+
+    def push(t):
+        a = 0.3 if 5.0 <= t < 7.0 else -0.3 if 7.0 <= t < 9.0 else 0.0
+        return np.array([a, 0.0, 0.0])
+
+    s = synthetic.rotating(200, 5.0, [(6.0, [0, 0, 0])], f_extra_n=push, **NOISE)
+    nav = _eskf(align_max_s=4.0)
+    n = len(s.t_ns)
+    t = (s.t_ns - s.t_ns[0]) * 1e-9
+    v_true = 0.3 * (np.clip(t, 5.0, 7.0) - 5.0) - 0.3 * (np.clip(t, 7.0, 9.0) - 7.0)
+    flags, proposed = np.zeros(n, dtype=np.int64), np.zeros(n, dtype=bool)
+    for k in range(n):
+        nav.push_mag(synthetic.mag_sample(s, k))
+        flags[k] = int(nav.step_imu(synthetic.imu_sample(s, k)).flags)
+        proposed[k] = nav.dr.rest.at_rest
+    braking = (t > 7.0) & (v_true > 0.03)
+    assert proposed[braking].any()  # the detector calls part of it rest
+    assert nav.ins.counters.rest_accelerating > 0
+    assert not np.any(flags[braking] & NavFlags.ZUPT)
+    assert np.all(flags[t > 9.5] & NavFlags.ZUPT)
+
+
+def test_a_body_that_sways_where_it_stands_stays_at_rest():
+    """0.5° of sway at 1 Hz (6 °/s) from the start: the gyro is never quiet, the specific
+    force the gyro turns back is; zero-velocity updates hold the position."""
+    s = synthetic.rotating(200, 0.0, _sway(0.5, 1.0, 40.0), **NOISE)
+    nav = _eskf(align_max_s=5.0)
+    n = len(s.t_ns)
+    p = np.zeros((n, 3))
+    flags = np.zeros(n, dtype=np.int64)
+    for k in range(n):
+        nav.push_mag(synthetic.mag_sample(s, k))
+        sol = nav.step_imu(synthetic.imu_sample(s, k))
+        p[k], flags[k] = sol.p_n_m, int(sol.flags)
+    aligned = (flags & NavFlags.ALIGNED) > 0
+    assert aligned.any()
+    assert np.mean(flags[aligned] & NavFlags.ZUPT > 0) > 0.9
+    assert nav.ins.counters.zupt_rotating > 0  # no zero-rate update in a sway
+    assert np.linalg.norm(p[-1, :2]) < 0.05
+
+
+def test_alignment_under_sway_ends_in_the_attitude_the_body_ends_in():
+    """The rest's averages give the mean attitude of a sway; the alignment hands over the
+    attitude at its end (within the sway the mean rate hides) instead."""
+    errs = []
+    for hz in (0.7, 1.0, 1.3):
+        s = synthetic.rotating(200, 0.0, _sway(1.0, hz, 10.0), **NOISE)
+        nav = _eskf(align_max_s=3.0)
+        q, flags = synthetic.run(nav, s)
+        first = int(np.argmax(flags & NavFlags.ALIGNED))
+        errs.append(float(synthetic.angle_deg(q[first : first + 1], s.q_nb[first : first + 1])[0]))
+    # A 1° sway: the mean attitude is up to 1° from the end's, over 3 s the bias hides
+    # up to a third of that.
+    assert max(errs) < 0.4
+
+
+def test_a_sample_that_averages_its_period_is_levelled_at_its_middle():
+    """A steady 1 rad/s roll at 100 Hz: each specific force is the mean over its 10 ms,
+    the attitude the filter holds that of the end. Turned to the end by half a period of
+    rotation it levels the roll right; taken as of the end, it leans it by 0.3°."""
+    from sinsd.nav.attitude_error import attitude_errors_rad
+
+    s = synthetic.rotating(100, 3.0, [(6.0, [1.0, 0.0, 0.0])], **NOISE)
+    tilt_deg = {}
+    for rate in (2000.0, None):
+        eskf = EskfParams(gravity_m_s2=G, imu_internal_rate_hz=rate)
+        q, _ = synthetic.run(Navigator(NavigatorParams(filter="eskf", eskf=eskf)), s)
+        err = attitude_errors_rad(q[400:], s.q_nb[400:]).inclination_rad
+        tilt_deg[rate] = math.degrees(float(np.sqrt(np.mean(err * err))))
+    assert tilt_deg[2000.0] < 0.6 * tilt_deg[None]

@@ -150,3 +150,48 @@ def test_invalid_parameters_are_refused():
         StationaryParams(enter_factor=2.0, exit_factor=1.5)
     with pytest.raises(ParamError, match=r"StationaryParams\.window_s: must be > 0"):
         StationaryParams(window_s=0.0)
+
+
+def _turning(n: int, rate_rad_s: float, seed: int = 0):
+    """A body turning about its x axis at the sensor: f is gravity turning in body axes."""
+    from scipy.spatial.transform import Rotation
+
+    omega, f = quiet(n, seed)
+    t = np.arange(n) * DT_NS * 1e-9
+    # Rocking ±0.5 rad s⁻¹ at 1 Hz: no net turn, no linear acceleration.
+    rate = rate_rad_s * np.cos(2 * math.pi * t)
+    angle = rate_rad_s * np.sin(2 * math.pi * t) / (2 * math.pi)
+    omega[:, 0] += rate
+    f_b = Rotation.from_rotvec(np.outer(angle, [1.0, 0.0, 0.0])).inv().apply([0.0, 0.0, G])
+    return omega, f + (f_b - [0.0, 0.0, G])
+
+
+def test_stabilised_a_sway_is_still_but_not_at_rest():
+    """Specific force taken back through the gyro's rotation: a body rocking about the
+    sensor has no linear motion (still) though it rotates (not at rest)."""
+    omega, f = _turning(800, 0.1)
+    det = detector(stabilised=True)
+    still, rest = [], []
+    for k in range(len(omega)):
+        det.update(k * DT_NS, omega[k], f[k])
+        still.append(det.still)
+        rest.append(det.at_rest)
+    assert np.mean(still[100:]) > 0.95
+    assert not any(rest[100:])
+    plain = detector()
+    assert not feed(plain, omega, f)[100:].any()  # raw f swings with the tilt
+    assert plain.still == plain.at_rest
+
+
+def test_stabilised_linear_motion_is_not_still():
+    """A push: the still ends while the acceleration builds up (a steady one afterwards
+    is the filter's to refuse, see test_eskf)."""
+    omega, f = quiet(400)
+    f[200:, 0] += 0.3 * np.minimum(np.arange(200) / 50.0, 1.0)  # a push ramping up
+    det = detector(stabilised=True)
+    still = []
+    for k in range(len(omega)):
+        det.update(k * DT_NS, omega[k], f[k])
+        still.append(det.still)
+    assert all(still[100:200])
+    assert still[200:].index(False) < 25

@@ -48,6 +48,7 @@ from sinsd.params import param, validate
 TH, VEL, POS, BG, BA = (slice(3 * i, 3 * i + 3) for i in range(5))
 """Error-state slots: attitude (nav axes), velocity, position, gyro bias, accel bias."""
 N_ERR = 15
+_BA_ONLY = (BA,)
 
 
 def chi2_quantile(p: float, k: int) -> float:
@@ -76,7 +77,7 @@ class EskfParams:
         2e-4, unit="m/s²/√s", gt=0, doc="accelerometer bias random walk"
     )
     gyro_bias_sigma_rad_s: float = param(
-        0.05 * DEG,
+        0.02 * DEG,
         unit="rad/s",
         gt=0,
         doc="gyro bias uncertainty after the initial rest, beyond its noise-limited mean",
@@ -106,6 +107,15 @@ class EskfParams:
         unit="m/s²/√Hz",
         gt=0,
         doc="lowest accelerometer white-noise density assumed (ADIS16470 ≈ 1e-3)",
+    )
+    imu_internal_rate_hz: float | None = param(
+        2000.0,
+        unit="Hz",
+        gt=0,
+        doc="rate of the IMU's internal samples, each output being their mean over its "
+        "period (ADIS16470: 2000 Hz, averaged by the decimation filter): the specific "
+        "force is then that of the middle of the period, turned to its end by the rate; "
+        "unset: outputs are instantaneous",
     )
     gyro_rate_error: float = param(
         0.003,
@@ -215,6 +225,13 @@ class EskfParams:
         "rest proposed this long without a break is taken even against the filter's "
         "velocity, whose variance is first widened by what the rest contradicts",
     )
+    rest_acc_tau_s: float = param(
+        0.2,
+        unit="s",
+        gt=0,
+        doc="averaging time of the linear acceleration a proposed rest must show to be zero "
+        "(a steady braking or a slope looks like rest to the detector, not to this)",
+    )
     rest_probability: float = param(
         0.99,
         gt=0.5,
@@ -318,6 +335,10 @@ class EskfCounters:
     zupt: int = 0
     rest_refused: int = 0
     """Samples of a proposed rest that the filter's velocity contradicted."""
+    rest_accelerating: int = 0
+    """Samples of a proposed rest that the filter's linear acceleration contradicted."""
+    zupt_rotating: int = 0
+    """Zero-velocity updates while the gyro showed rotation (sway, a turn in place)."""
     rest_forced: int = 0
     """Rests taken against the velocity after ``rest_glide_max_s`` of proposal."""
 
@@ -354,6 +375,9 @@ class ErrorStateFilter:
         self._q_ba = p.acc_bias_walk_m_s3**2
         self._gyro_err2 = p.gyro_rate_error**2
         self._acc_err2 = p.acc_rate_error**2
+        self._f_int_period_s = (
+            None if p.imu_internal_rate_hz is None else 1.0 / p.imu_internal_rate_hz
+        )
         self._r_acc = 0.0
         self._r_gyro = 0.0
         # Field reference.
@@ -365,6 +389,8 @@ class ErrorStateFilter:
         self._cand_s = 0.0
         self._t_mag_prev_ns = -1
         self._dyn2 = 0.0
+        self._a_lp = np.zeros(3)
+        """Linear acceleration low-passed over ``rest_acc_tau_s``, nav axes, m/s²."""
         self._refused_s = 0.0
         # Buffers.
         self._Phi = np.eye(N_ERR)
@@ -388,6 +414,8 @@ class ErrorStateFilter:
         self._m1, self._m2, self._m3 = _Meas(1), _Meas(2), _Meas(3)
         self._zero_v = _Meas.selecting(VEL)
         """Zero velocity (a rest, or the handheld speed spread): H = [0 I 0 0 0]."""
+        self._acc_test = _Meas(3)
+        """Zero linear acceleration at a rest (a test, never applied)."""
         self._zero_w = _Meas.selecting(BG)
         """Zero angular rate at a rest, the gyro reading its bias: H = [0 0 0 I 0]."""
         self._half = np.full((), 0.5)
@@ -410,13 +438,17 @@ class ErrorStateFilter:
         mag_norm_uT: float = 0.0,
         mag_dip_rad: float = 0.0,
         mag_var: float = 0.0,
+        gyro_bias_var: float = 0.0,
+        sway_var_rad2: float = 0.0,
     ) -> None:
         """Start at rest with the alignment's attitude, gravity and noise.
 
         ``f_rest_b`` is the rest's mean specific force (body axes), ``up_n`` the nav
         frame's unit vertical, ``north_n`` the reference field's unit horizontal;
         ``gyro_var``/``f_var`` are the per-axis variances of the rest samples (period
-        ``dt_s``, ``n_rest`` of them); ``mag_var`` the summed per-axis field variance.
+        ``dt_s``, ``n_rest`` of them); ``mag_var`` the summed per-axis field variance;
+        ``gyro_bias_var`` what motion during the rest (sway) adds to the mean rate's
+        variance, ``sway_var_rad2`` to the attitude's at its end.
         """
         p = self.params
         self.q_nb[:] = q_nb
@@ -431,6 +463,7 @@ class ErrorStateFilter:
         self.b_a.fill(0.0)
         self.a_n.fill(0.0)
         self._a_prev.fill(0.0)
+        self._a_lp.fill(0.0)
         self._dyn2 = 0.0
         # White-noise densities from the rest, floored: σ² per sample × period.
         self._q_gyro = max(float(np.mean(gyro_var)) * dt_s, p.gyro_noise_floor_rad_s_rthz**2)
@@ -449,7 +482,9 @@ class ErrorStateFilter:
             P[i, i] += tilt0**2
             P[6 + i, 6 + i] = 1e-6  # position: zero by definition, 1 mm for conditioning
             P[3 + i, 3 + i] = p.zupt_sigma_m_s**2
-            P[9 + i, 9 + i] = p.gyro_bias_sigma_rad_s**2 + self._r_gyro / max(n_rest, 1)
+            P[9 + i, 9 + i] = (
+                p.gyro_bias_sigma_rad_s**2 + self._r_gyro / max(n_rest, 1) + gyro_bias_var
+            )
             P[12 + i, 12 + i] = p.acc_bias_sigma_m_s2**2
         self.mag_norm_ref = mag_norm_uT
         self.mag_dip_ref = mag_dip_rad
@@ -459,7 +494,7 @@ class ErrorStateFilter:
         # The rest's mean specific force (noise of a mean) ties tilt to the bias: one
         # gravity update at rest puts the correlation into P that the first motion
         # resolves.
-        self._rest_gravity(f_rest_b, self._r_acc / max(n_rest, 1))
+        self._rest_gravity(f_rest_b, self._r_acc / max(n_rest, 1) + self.g * self.g * sway_var_rad2)
 
     # -- prediction --------------------------------------------------------------
 
@@ -467,8 +502,18 @@ class ErrorStateFilter:
         """Integrate one IMU sample (mean rate and specific force over ``dt_s``)."""
         w, f, C = self._w, self._f, self._C
         np.subtract(omega_m_b, self.b_g, out=self.omega_b)
-        self._f_m[:] = f_m_b
-        np.subtract(f_m_b, self.b_a, out=f)
+        fm = self._f_m
+        fm[:] = f_m_b
+        if self._f_int_period_s is not None and dt_s > self._f_int_period_s:
+            # A mean over the period is the specific force of its middle: turned to its
+            # end, f − τ ω × f with τ the centroid's lag (at 100 Hz, 0.3° at 1 rad/s).
+            tau = 0.5 * (dt_s - self._f_int_period_s)
+            wx, wy, wz = float(self.omega_b[0]), float(self.omega_b[1]), float(self.omega_b[2])
+            fx, fy, fz = float(fm[0]), float(fm[1]), float(fm[2])
+            fm[0] = fx - tau * (wy * fz - wz * fy)
+            fm[1] = fy - tau * (wz * fx - wx * fz)
+            fm[2] = fz - tau * (wx * fy - wy * fx)
+        np.subtract(fm, self.b_a, out=f)
         k = self._k
         k[()] = dt_s
         np.multiply(self.omega_b, k, out=w)
@@ -496,6 +541,10 @@ class ErrorStateFilter:
         lp = min(dt_s / self.params.acc_dyn_tau_s, 1.0)
         dn = math.sqrt(_dot(f, f)) - self.g
         self._dyn2 += lp * (self.params.acc_dyn_weight * dn * dn - self._dyn2)
+        self._k[()] = min(dt_s / self.params.rest_acc_tau_s, 1.0)
+        np.subtract(a, self._a_lp, out=self._h3)
+        np.multiply(self._h3, self._k, out=self._h3)
+        self._a_lp += self._h3
         self._propagate(dt_s)
 
     def _propagate(self, dt_s: float) -> None:
@@ -537,13 +586,13 @@ class ErrorStateFilter:
 
     # -- measurements ------------------------------------------------------------
 
-    def _update(self, u: _Meas, gate: float | None, consider_ba: bool = False) -> bool:
+    def _update(self, u: _Meas, gate: float | None, consider: tuple[slice, ...] = ()) -> bool:
         """Kalman update of δx with ``u.H, u.y, u.R``, injected into the nominal state.
 
         With ``gate``, an innovation beyond its χ² quantile is down-weighted (R scaled up
-        until it passes); returns False then. With ``consider_ba`` the accelerometer bias
-        is a consider state (Schmidt): its uncertainty widens the innovation but the
-        measurement does not move it, and its own covariance block is kept."""
+        until it passes); returns False then. The ``consider`` blocks are consider states
+        (Schmidt): their uncertainty widens the innovation but the measurement does not
+        move them, and their own covariance is kept."""
         P = self.P
         np.matmul(P, u.H.T, out=u.PHt)
         np.matmul(u.H, u.PHt, out=u.S)
@@ -567,9 +616,10 @@ class ErrorStateFilter:
         # P −= K (PHᵀ)ᵀ, symmetrised. For a consider b_a (gain rows zeroed) the Joseph
         # form reduces to the same except in the b_a block, which stays.
         np.matmul(u.K, u.PHt.T, out=u.KS)
-        if consider_ba:
-            u.dx[BA].fill(0.0)
-            u.KS[BA, BA].fill(0.0)
+        for a in consider:
+            u.dx[a].fill(0.0)
+            for b in consider:
+                u.KS[a, b].fill(0.0)
         np.subtract(P, u.KS, out=P)
         np.add(P, P.T, out=self._tmp)
         np.multiply(self._tmp, self._half, out=P)
@@ -582,6 +632,13 @@ class ErrorStateFilter:
         return sum(float(u.ySinv[i]) * float(u.y[i]) for i in range(u.m))
 
     def _inject(self, dx: np.ndarray) -> None:
+        # The low-passed acceleration as the corrected attitude and bias would have
+        # made it: C f turns by δθ × C f.
+        _skew(self._Cf, self._sk)
+        np.matmul(self._sk, dx[TH], out=self._h3)
+        self._a_lp -= self._h3
+        np.matmul(self._C, dx[BA], out=self._h3)
+        self._a_lp -= self._h3
         self._exp(dx[TH], self._dq)
         quat.mul(self._dq, self.q_nb, out=self._qt)
         quat.normalize(self._qt, out=self.q_nb)
@@ -622,7 +679,9 @@ class ErrorStateFilter:
         u.diagonal_R(self._r_acc + _colored(dyn2, p.acc_dyn_tau_s, dt_s))
         # While moving, a body-fixed acceleration (centripetal, about a centre away from
         # the sensor) looks exactly like accelerometer bias: only rests teach the bias.
-        ok = self._update(u, self._gate[3], consider_ba=not at_rest)
+        # (Velocity and position left alone too lost on the development seeds: through
+        # the tilt–velocity correlation the level corrects the velocity it tilted.)
+        ok = self._update(u, self._gate[3], consider=() if at_rest else _BA_ONLY)
         self.counters.acc_used += ok
         self.counters.acc_downweighted += not ok
         return ok
@@ -745,10 +804,19 @@ class ErrorStateFilter:
             self._cand_s = 0.0
             self.counters.mag_relearned += 1
 
-    def update_rest(self, omega_m_b: np.ndarray, dt_s: float) -> bool:
-        """A proposed rest: zero velocity, tested; if it holds, zero angular rate too.
+    def update_rest(
+        self,
+        omega_m_b: np.ndarray,
+        dt_s: float,
+        rate_quiet: bool = True,
+        rate_ms_rad2_s2: float = 0.0,
+    ) -> bool:
+        """A proposed rest: zero velocity and zero linear acceleration, tested; if they
+        hold, zero velocity and (``rate_quiet``: the gyro shows no rotation either) zero
+        angular rate as measurements.
 
-        Returns whether the rest was accepted."""
+        ``rate_ms_rad2_s2``: the detector's mean |ω − b|² over its window, what the rate
+        does at this rest beyond the gyro's noise. Returns whether the rest was taken."""
         p, u = self.params, self._zero_v
         np.negative(self.v_n, out=u.y)
         u.diagonal_R(p.zupt_sigma_m_s**2)
@@ -756,24 +824,52 @@ class ErrorStateFilter:
         np.add(self.P[VEL, VEL], u.R, out=S)
         _lapack.inv(S, out=u.Sinv)
         np.matmul(u.y, u.Sinv, out=u.ySinv)
-        if self._quad(u) > self._rest_gate:
-            self.counters.rest_refused += 1
-            self._refused_s += dt_s
+        moving = self._quad(u) > self._rest_gate
+        accelerating = not moving and self._accelerating(dt_s)
+        if moving or accelerating:
+            self.counters.rest_refused += moving
+            self.counters.rest_accelerating += accelerating
+            # Only a gyro as quiet as the accelerometer makes a long glide implausible.
+            self._refused_s = self._refused_s + dt_s if rate_quiet else 0.0
             if self._refused_s < p.rest_glide_max_s:
                 return False
-            # Too long to be a glide: the velocity is what is wrong.
-            P = self.P
+            # Too long to be a glide or a braking: the velocity and the tilt are wrong.
+            P, g2 = self.P, self.g * self.g
             for i in range(3):
                 P[3 + i, 3 + i] += float(self.v_n[i]) ** 2
+                P[i, i] += float(self._a_lp[i]) ** 2 / g2
             self.counters.rest_forced += 1
         self._refused_s = 0.0
         self._update(u, None)
+        self.counters.zupt += 1
+        if not rate_quiet:
+            self.counters.zupt_rotating += 1
+            return True
         w = self._zero_w
         np.subtract(omega_m_b, self.b_g, out=w.y)
-        w.diagonal_R(self._r_gyro + p.zaru_sigma_rad_s**2)
+        w.diagonal_R(max(self._r_gyro, rate_ms_rad2_s2 / 3.0) + p.zaru_sigma_rad_s**2)
         self._update(w, self._gate[3])
-        self.counters.zupt += 1
         return True
+
+    def _accelerating(self, dt_s: float) -> bool:
+        """Whether the low-passed linear acceleration contradicts zero (χ², rest level).
+
+        a_n = C(f − b_a) − u_n ≈ [u_n]× δθ + C δb_a at rest; its white-noise part
+        is the accelerometer's, low-passed: r·α/(2 − α) with α = dt/τ."""
+        u = self._acc_test
+        H = u.H
+        H.fill(0.0)
+        _skew(self.u_n, H[:, TH])
+        H[:, BA] = self._C
+        u.y[:] = self._a_lp
+        alpha = min(dt_s / self.params.rest_acc_tau_s, 1.0)
+        u.diagonal_R(self._r_acc * alpha / (2.0 - alpha))
+        np.matmul(self.P, H.T, out=u.PHt)
+        np.matmul(H, u.PHt, out=u.S)
+        np.add(u.S, u.R, out=u.S)
+        _lapack.inv(u.S, out=u.Sinv)
+        np.matmul(u.y, u.Sinv, out=u.ySinv)
+        return self._quad(u) > self._rest_gate
 
     def rest_ended(self) -> None:
         """The detector sees motion: a refused rest proposal is over."""

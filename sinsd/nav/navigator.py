@@ -103,12 +103,12 @@ class NavigatorParams:
         30.0, unit="s", gt=0, doc="alignment ends after this long at rest; READY=1 follows"
     )
     align_angle_tol_rad: float = param(
-        math.radians(3.0),
+        math.radians(1.5),
         unit="rad",
         gt=0,
-        doc="the body turned this far about an axis (the gyro integrated about its running "
-        "mean) is motion during the alignment; sway at rest (≤ 1° in the scenario family) "
-        "stays below it, where its rate (up to 13 °/s) would not",
+        doc="the body turned this far about an axis (the integrated gyro off the straight "
+        "line a bias would draw) is motion during the alignment; sway at rest (≤ 1° in "
+        "the scenario family) stays below it, where its rate (up to 13 °/s) would not",
     )
     align_acc_tol_m_s2: float = param(
         0.5,
@@ -230,7 +230,14 @@ class Navigator:
         self._nominal_dt_s = 0.0
         # The eskf needs the rest detector whether or not the article's dead reckoning is on.
         self._dr = params.dead_reckoning.enabled or self._eskf
-        self.dr = DeadReckoning(params.dead_reckoning)
+        dr_params = params.dead_reckoning
+        if self._eskf:
+            # Zero velocity is what the filter wants to know: a sway or a turn about the
+            # sensor is none of its concern (the gyro test then only withholds the ZARU).
+            dr_params = dataclasses.replace(
+                dr_params, rest=dataclasses.replace(dr_params.rest, stabilised=True)
+            )
+        self.dr = DeadReckoning(dr_params)
         """Dead reckoning: velocity, position, rest detection, rules, drift."""
         self.gating: SensorGating | None = None
         self.wahba: GaussNewtonWahba | None = None
@@ -263,9 +270,7 @@ class Navigator:
         self._acc_f = _Accumulator()
         self._acc_w = _Accumulator()
         self._acc_m = _Accumulator()
-        self._align_angle = [0.0, 0.0, 0.0]
-        """The gyro integrated over the alignment, rad (its bias drift taken out when used)."""
-        self._align_t_s = 0.0
+        self._start_align_sums()
         self._align_t0_ns = -1
         self._align_noise_set = False
         self._align_rest_seen = False
@@ -343,10 +348,9 @@ class Navigator:
             for i in range(3):
                 integ[i] += float(w[i]) * dt_s
         if aw.n >= 10:
-            mw, mf = aw.mean(), af.mean()
-            turned = max(abs(integ[i] - self._align_t_s * float(mw[i])) for i in range(3))
+            mf = af.mean()
             moving = (
-                turned > p.align_angle_tol_rad
+                self._align_turned() > p.align_angle_tol_rad
                 or float(np.linalg.norm(self._f_b - mf)) > p.align_acc_tol_m_s2
             )
         duration_s = (t_ns - self._align_t0_ns) * 1e-9
@@ -360,13 +364,109 @@ class Navigator:
                 return
             self.counters.alignment_restarts += 1
             self._acc_f, self._acc_w, self._acc_m = _Accumulator(), _Accumulator(), _Accumulator()
-            self._align_angle, self._align_t_s = [0.0, 0.0, 0.0], 0.0
+            self._start_align_sums()
             self._align_t0_ns = t_ns
             self._align_noise_set = self._align_rest_seen = False
+        if aw.n > 0:
+            self._acc_dw.add(self._omega_b - self._align_prev[0])
+            self._acc_df.add(self._f_b - self._align_prev[1])
+        self._align_prev[0][:] = self._omega_b
+        self._align_prev[1][:] = self._f_b
+        integ, sums, t = self._align_angle, self._align_sums, self._align_t_s
+        for i in range(3):
+            a = integ[i]
+            sums[i] += a
+            sums[3 + i] += a * a
+            sums[6 + i] += t * a
+        sums[9] += t
+        sums[10] += t * t
         self._acc_w.add(self._omega_b)
         self._acc_f.add(self._f_b)
         if duration_s >= p.align_max_s:
             self._finish_alignment(duration_s)
+
+    def _start_align_sums(self) -> None:
+        self._align_angle = [0.0, 0.0, 0.0]
+        """The gyro integrated over the alignment, rad."""
+        self._align_t_s = 0.0
+        self._align_sums = [0.0] * 11
+        """Per axis Σφ, Σφ², Σtφ of that angle φ, then Σt, Σt² over the samples."""
+        self._acc_dw, self._acc_df = _Accumulator(), _Accumulator()
+        """Successive differences of the rate and the specific force (white noise)."""
+        self._align_prev = (np.zeros(3), np.zeros(3))
+
+    def _align_detrended(self, mw: np.ndarray) -> tuple[list[float], list[float]]:
+        """The integrated angle less the mean rate's line (bias drift), per axis: its
+        mean and its RMS about that mean over the alignment, rad."""
+        s, n = self._align_sums, max(self._acc_w.n, 1)
+        means, rms = [0.0] * 3, [0.0] * 3
+        for i in range(3):
+            m = float(mw[i])
+            e = (s[i] - m * s[9]) / n
+            e2 = (s[3 + i] - 2.0 * m * s[6 + i] + m * m * s[10]) / n
+            means[i], rms[i] = e, math.sqrt(max(e2 - e * e, 0.0))
+        return means, rms
+
+    def _align_excursion(self, mw: np.ndarray) -> float:
+        """RMS over the alignment of the rotation the gyro shows beyond a constant bias,
+        rad (largest axis): a sway oscillates the integrated angle about the mean rate's
+        line."""
+        return max(self._align_detrended(mw)[1])
+
+    def _align_turned(self) -> float:
+        """How far the integrated angle now is off the straight line (bias drift) fitted
+        to it over the alignment, rad (largest axis): a turn bends away from it at once,
+        a sway stays within its amplitude."""
+        s, n = self._align_sums, self._acc_w.n
+        if n < 2:
+            return 0.0
+        t_mean = s[9] / n
+        stt = s[10] - n * t_mean * t_mean
+        if stt <= 0.0:
+            return 0.0
+        dt = self._align_t_s - t_mean
+        out = 0.0
+        for i in range(3):
+            phi_mean = s[i] / n
+            slope = (s[6 + i] - n * t_mean * phi_mean) / stt
+            out = max(out, abs(self._align_angle[i] - phi_mean - slope * dt))
+        return out
+
+    def _align_sway(self, q_mean: np.ndarray, f_mean: np.ndarray) -> tuple[np.ndarray, ...]:
+        """The alignment's end under sway: attitude, mean specific force in its axes.
+
+        The averages describe the mean attitude of the rest; a body that sways ends
+        it turned by the bias-free angle at the end less its mean (what a sway did
+        over the rest cannot be told from a bias: up to half of it is left)."""
+        mw = self._acc_w.mean()
+        means, _ = self._align_detrended(mw)
+        t_end = self._align_t_s
+        turn = np.array([self._align_angle[i] - mw[i] * t_end - means[i] for i in range(3)])
+        dq = quat.exp(turn)
+        q_end = quat.mul(q_mean, dq)
+        return q_end, quat.to_dcm(dq).T @ f_mean
+
+    def _rest_noise(self) -> tuple[np.ndarray, np.ndarray]:
+        """Per-axis variances of rate and specific force at the rest so far: the samples'
+        (article), their white part (error-state filter; see ``_align_noise``)."""
+        if self._eskf:
+            w_var, f_var, _ = self._align_noise()
+            return w_var, f_var
+        return self._acc_w.var(), self._acc_f.var()
+
+    def _align_noise(self) -> tuple[np.ndarray, np.ndarray, float]:
+        """Per-axis white-noise variances of rate and specific force, and the sway
+        amplitude (rad), from the alignment.
+
+        A variance counts motion too (sway): half that of successive differences,
+        where slow motion has nearly cancelled, bounds the white part. The sway's
+        amplitude is √2 × the RMS of the bias-free angle."""
+        sway = math.sqrt(2.0) * self._align_excursion(self._acc_w.mean())
+        if self._acc_dw.n < 2:
+            return self._acc_w.var(), self._acc_f.var(), sway
+        gyro_var = np.minimum(self._acc_w.var(), 0.5 * self._acc_dw.var())
+        f_var = np.minimum(self._acc_f.var(), 0.5 * self._acc_df.var())
+        return gyro_var, f_var, sway
 
     def _align_detect(self, duration_s: float) -> bool:
         """The stationary detector's verdict on the alignment: True at the first motion.
@@ -382,6 +482,8 @@ class Navigator:
                 return False
             f_mean = self._acc_f.mean()
             det.set_reference(self._acc_w.mean(), float(np.linalg.norm(f_mean)))
+            # The samples' variances, sway and all: what the rest looks like, so that only
+            # more than that (a turn, a push) ends it.
             det.set_noise(float(np.sum(self._acc_w.var())), float(np.sum(self._acc_f.var())))
             self._align_noise_set = True
             return False
@@ -437,19 +539,24 @@ class Navigator:
         self.gating = SensorGating(p.gating, g, float(np.linalg.norm(m_mean)), dip0)
         self.filter.initialise(q0, np.zeros(3), gyro_var)
         if self._eskf:
+            q_end, f_end = self._align_sway(q0, f_mean)
+            w_var, a_var, sway_rad = self._align_noise()
             self.ins.initialise(
-                q0,
-                f_mean,
+                q_end,
+                f_end,
                 self._up_n,
                 self._horiz_n,
                 self._gyro_bias,
-                gyro_var,
-                f_var,
+                w_var,
+                a_var,
                 self._nominal_dt_s,
                 self._acc_f.n,
                 float(np.linalg.norm(m_mean)) if has_mag else 0.0,
                 dip0,
                 float(np.sum(m_var)),
+                # A sway of amplitude A leaves up to 2A/T in the mean rate.
+                gyro_bias_var=(2.0 * sway_rad / max(self._align_t_s, 1e-9)) ** 2,
+                sway_var_rad2=sway_rad**2,
             )
             self._ins_invalid = False
         # Observation noise: rest AC RMS² mapped to angles, floored (see ArticleEkfParams).
@@ -470,13 +577,14 @@ class Navigator:
         self._aligned = True
         if self._dr:
             # Velocity and position start at zero at the end of the alignment (a rest).
+            w_var, a_var = self._rest_noise()
             self.dr.start(
                 self._t_prev_ns,
                 self.a_n0,
                 self._up_n,
                 self._gyro_bias,
-                float(np.sum(gyro_var)),
-                float(np.sum(f_var)),
+                float(np.sum(w_var)),
+                float(np.sum(a_var)),
                 self._nominal_dt_s,
             )
 
@@ -587,6 +695,9 @@ class Navigator:
             flags |= NavFlags.MISSED_INPUT
         if self._det_t_ns != t_ns:
             self._det_t_ns = t_ns
+            # The detector turns f back with the filter's bias (sway at the start leaves
+            # the alignment's mean rate off by up to 2 × its amplitude / duration).
+            dr.rest.set_gyro_bias(ins.b_g)
             dr.detect(t_ns, self._omega_b, self._f_b)
         ins.predict(dt_s, self._omega_b, self._f_b)
         if dt_s > p.max_gap_s:
@@ -594,16 +705,18 @@ class Navigator:
             ins.bridge_gap(dt_s)
             self._ins_invalid = True
         at_rest = False
-        if not dr.at_rest:
+        if not dr.rest.still:
             ins.rest_ended()
         else:
-            at_rest = ins.update_rest(self._omega_b, dt_s)
-            if at_rest:
-                flags |= NavFlags.AT_REST | NavFlags.ZUPT
-                self._ins_invalid = False
+            at_rest = ins.update_rest(self._omega_b, dt_s, dr.at_rest, dr.rest.gyro_ms_rad2_s2)
+        if at_rest:
+            flags |= NavFlags.AT_REST | NavFlags.ZUPT
+            self._ins_invalid = False
         # The field sample is carried forward with the bias-corrected rate.
         self._omega_b[:] = ins.omega_b
-        if ins.update_gravity(dt_s, at_rest):
+        # A rest that rotates (a sway, a turn about the sensor) holds the velocity, not the
+        # level: its gravity is as uncertain as in motion (timing, scale factor).
+        if ins.update_gravity(dt_s, at_rest and dr.at_rest):
             flags |= NavFlags.ACC_USED
         else:
             c.acc_rejected += 1

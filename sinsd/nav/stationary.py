@@ -22,6 +22,12 @@ sets what quiet means, so the same settings serve an ADIS16470 and a noisier
 part, and the gap between the two factors keeps a slow glide, whose vibration
 hovers near the noise, from passing for a rest.
 
+``stabilised`` takes the specific force in a frame the gyro holds still (its
+rotation since the start, bias removed): a body that sways or turns about the sensor
+keeps it constant, so ``still`` — no linear motion, the zero velocity the error-state
+filter wants — holds through a sway, and ``at_rest`` (still, and the gyro quiet too)
+says when the rate is the gyro's bias. Unstabilised, ``still`` is ``at_rest``.
+
 A body moving perfectly smoothly at constant velocity looks exactly like one at
 rest to any inertial sensor; vibration is what gives it away. Per sample the
 cost is O(1) and nothing is allocated: sums are updated incrementally over a
@@ -64,6 +70,13 @@ class StationaryParams:
     acc_floor_m_s2: float = param(
         0.01, unit="m/s²", gt=0, doc="lowest specific-force threshold (std, norm deviation, shift)"
     )
+    stabilised: bool = param(
+        False,
+        config=False,
+        doc="specific force taken in a frame the gyro holds still: a sway or a turn about "
+        "the sensor leaves it unchanged, so ``still`` (zero velocity) can hold while the "
+        "gyro moves; ``at_rest`` needs a quiet gyro as well",
+    )
     max_rate_hz: float = param(
         4000.0,
         unit="Hz",
@@ -92,12 +105,14 @@ class StationaryDetector:
         "_head",
         "_means",
         "_n",
+        "_q",
         "_rest_n",
         "_rest_sum",
         "_ring",
         "_since_recompute",
         "_sums",
         "_t",
+        "_t_last",
         "_window_ns",
         "acc_norm_dev_m_s2",
         "acc_rest_tol_m_s2",
@@ -110,6 +125,7 @@ class StationaryDetector:
         "gyro_rest_tol_rad_s",
         "gyro_tol_rad_s",
         "params",
+        "still",
     )
 
     def __init__(self, params: StationaryParams) -> None:
@@ -135,6 +151,9 @@ class StationaryDetector:
         self._f_ref = [0.0, 0.0, 0.0]
         self._rest_sum = [0.0, 0.0, 0.0]
         """Sum of f − f_ref over the current rest, m/s²."""
+        self._q = [1.0, 0.0, 0.0, 0.0]
+        """Stabilised: the gyro's rotation since the start, as a quaternion."""
+        self._t_last = -1
         self.reset()
 
     def reset(self) -> None:
@@ -145,7 +164,10 @@ class StationaryDetector:
         for i in range(_FIELDS):
             self._sums[i] = 0.0
         self.at_rest = False
+        self.still = False
+        """No linear motion (a zero velocity), rotation aside; ``at_rest`` unless stabilised."""
         self._end_rest()
+        self._t_last = -1
         self.gyro_ms_rad2_s2 = math.inf
         self.acc_var_m2_s4 = math.inf
         self.acc_norm_dev_m_s2 = math.inf
@@ -158,13 +180,18 @@ class StationaryDetector:
 
     def set_reference(self, gyro_bias_rad_s: object, g_m_s2: float) -> None:
         """What rest looks like: the gyro bias (rad/s) and the magnitude of gravity (m/s²)."""
+        self.set_gyro_bias(gyro_bias_rad_s)
+        self._g_ref = float(g_m_s2)
+
+    def set_gyro_bias(self, gyro_bias_rad_s: object) -> None:
+        """A better estimate of the gyro bias (rad/s): the rotation statistic and the
+        stabilised frame take it from the next sample."""
         b = self.bias_rad_s
         b[0], b[1], b[2] = (
             float(gyro_bias_rad_s[0]),
             float(gyro_bias_rad_s[1]),
             float(gyro_bias_rad_s[2]),
         )
-        self._g_ref = float(g_m_s2)
 
     def set_noise(self, gyro_ms_rad2_s2: float, acc_var_m2_s4: float) -> None:
         """Scale the thresholds to the statistics measured at rest.
@@ -184,6 +211,8 @@ class StationaryDetector:
         """Add one IMU sample (body axes, rad/s and m/s²); True while at rest."""
         wx, wy, wz = float(omega_b_rad_s[0]), float(omega_b_rad_s[1]), float(omega_b_rad_s[2])
         fx, fy, fz = float(f_b_m_s2[0]), float(f_b_m_s2[1]), float(f_b_m_s2[2])
+        if self.params.stabilised:
+            fx, fy, fz = self._stabilise(t_ns, wx, wy, wz, fx, fy, fz)
         r, s, cap = self._ring, self._sums, self._cap
         if self._n == 0:
             # Sums of f − f_ref stay near the noise level: no cancellation in the variance.
@@ -229,8 +258,37 @@ class StationaryDetector:
         self._evaluate(t_ns, slot)
         return self.at_rest
 
+    def _stabilise(
+        self, t_ns: int, wx: float, wy: float, wz: float, fx: float, fy: float, fz: float
+    ) -> tuple[float, float, float]:
+        """f in the frame of the start: turned by the gyro's rotation (bias removed)."""
+        q = self._q
+        if self._t_last >= 0:
+            dt = (t_ns - self._t_last) * 1e-9
+            b = self.bias_rad_s
+            # q ⊗ (1, ½(ω − b)dt), renormalised: first order is exact enough per sample.
+            x, y, z = 0.5 * (wx - b[0]) * dt, 0.5 * (wy - b[1]) * dt, 0.5 * (wz - b[2]) * dt
+            q0, q1, q2, q3 = q
+            n0 = q0 - q1 * x - q2 * y - q3 * z
+            n1 = q1 + q0 * x + q2 * z - q3 * y
+            n2 = q2 + q0 * y + q3 * x - q1 * z
+            n3 = q3 + q0 * z + q1 * y - q2 * x
+            k = 1.0 / math.sqrt(n0 * n0 + n1 * n1 + n2 * n2 + n3 * n3)
+            q[0], q[1], q[2], q[3] = n0 * k, n1 * k, n2 * k, n3 * k
+        self._t_last = t_ns
+        q0, q1, q2, q3 = q
+        # v + 2 q0 (u × v) + 2 u × (u × v), u = (q1, q2, q3)
+        cx, cy, cz = q2 * fz - q3 * fy, q3 * fx - q1 * fz, q1 * fy - q2 * fx
+        dx, dy, dz = q2 * cz - q3 * cy, q3 * cx - q1 * cz, q1 * cy - q2 * cx
+        return (
+            fx + 2.0 * (q0 * cx + dx),
+            fy + 2.0 * (q0 * cy + dy),
+            fz + 2.0 * (q0 * cz + dz),
+        )
+
     def rest_mean_f_b(self, out: list[float]) -> bool:
-        """Mean specific force since the current rest began into ``out`` (m/s²); False if moving."""
+        """Mean specific force since the current rest began into ``out`` (m/s²; stabilised:
+        in the start's frame); False if moving."""
         if not self.at_rest:
             return False
         k, rs, fr = 1.0 / self._rest_n, self._rest_sum, self._f_ref
@@ -273,18 +331,21 @@ class StationaryDetector:
         full = n >= 2 and t_ns - self._t[oldest_slot] >= self._full_ns
         means = self._means
         means[3 * slot], means[3 * slot + 1], means[3 * slot + 2] = mx, my, mz
-        if self.at_rest:
-            gt, at = self.gyro_tol_rad_s, self.acc_tol_m_s2
-        else:
-            gt, at = self.gyro_rest_tol_rad_s, self.acc_rest_tol_m_s2
-        quiet = (
-            full
-            and self.gyro_ms_rad2_s2 <= gt * gt
-            and self.acc_var_m2_s4 <= at * at
-            and self.acc_norm_dev_m_s2 <= at
-        )
+        gt = self.gyro_tol_rad_s if self.at_rest else self.gyro_rest_tol_rad_s
+        at = self.acc_tol_m_s2 if self.still else self.acc_rest_tol_m_s2
+        gyro_quiet = self.gyro_ms_rad2_s2 <= gt * gt
+        quiet = full and self.acc_var_m2_s4 <= at * at and self.acc_norm_dev_m_s2 <= at
+        if not self.params.stabilised:
+            quiet = quiet and gyro_quiet
+        self._evaluate_still(quiet, inv, mx, my, mz, oldest_slot)
+        self.at_rest = self.still and gyro_quiet
+
+    def _evaluate_still(
+        self, quiet: bool, inv: float, mx: float, my: float, mz: float, oldest_slot: int
+    ) -> None:
+        means, s = self._means, self._sums
         if not quiet:
-            self.at_rest = False
+            self.still = False
             self.acc_shift_m_s2 = 0.0
             self._end_rest()
             return
@@ -301,14 +362,14 @@ class StationaryDetector:
                 return
             # Its reference is this window's mean.
             rs[0], rs[1], rs[2] = s[4], s[5], s[6]
-            self._rest_n = n
-            self.at_rest = True
+            self._rest_n = self._n
+            self.still = True
             return
         k = 1.0 / self._rest_n
         ex, ey, ez = mx - rs[0] * k, my - rs[1] * k, mz - rs[2] * k
         self.acc_shift_m_s2 = math.sqrt(ex * ex + ey * ey + ez * ez)
         if self.acc_shift_m_s2 > max(p.acc_floor_m_s2, p.exit_factor * se):
-            self.at_rest = False
+            self.still = False
             self._end_rest()
             return
         j = ((self._head - 1) % self._cap) * _FIELDS
@@ -317,4 +378,4 @@ class StationaryDetector:
         rs[1] += r[j + 5]
         rs[2] += r[j + 6]
         self._rest_n += 1
-        self.at_rest = True
+        self.still = True
