@@ -376,17 +376,28 @@ def test_alignment_under_sway_ends_in_the_attitude_the_body_ends_in():
     assert max(errs) < 0.4
 
 
-def test_a_sample_that_averages_its_period_is_levelled_at_its_middle():
-    """A steady 1 rad/s roll at 100 Hz: each specific force is the mean over its 10 ms,
-    the attitude the filter holds that of the end. Turned to the end by half a period of
-    rotation it levels the roll right; taken as of the end, it leans it by 0.3°."""
-    from sinsd.nav.attitude_error import attitude_errors_rad
-
-    s = synthetic.rotating(100, 3.0, [(6.0, [1.0, 0.0, 0.0])], **NOISE)
-    tilt_deg = {}
+def test_a_sample_that_averages_its_period_is_integrated_at_its_middle():
+    """A steady 1 rad/s roll at 100 Hz, the strapdown alone: each specific force is the
+    mean over its 10 ms, the attitude that of the end. Turned to the end by half a
+    period of rotation it leaves the velocity at rest; taken as of the end it leans
+    0.3° and the velocity runs off at 0.05 m/s²."""
+    s = synthetic.rotating(100, 1.0, [(6.0, [1.0, 0.0, 0.0])])
+    drift = {}
     for rate in (2000.0, None):
-        eskf = EskfParams(gravity_m_s2=G, imu_internal_rate_hz=rate)
-        q, _ = synthetic.run(Navigator(NavigatorParams(filter="eskf", eskf=eskf)), s)
-        err = attitude_errors_rad(q[400:], s.q_nb[400:]).inclination_rad
-        tilt_deg[rate] = math.degrees(float(np.sqrt(np.mean(err * err))))
-    assert tilt_deg[2000.0] < 0.6 * tilt_deg[None]
+        f = ErrorStateFilter(EskfParams(gravity_m_s2=G, imu_internal_rate_hz=rate))
+        f.initialise(
+            s.q_nb[0],
+            s.f_b[0],
+            np.array([0.0, 0.0, 1.0]),
+            np.array([0.0, 1.0, 0.0]),
+            np.zeros(3),
+            np.full(3, 1e-8),
+            np.full(3, 1e-6),
+            0.01,
+            100,
+        )
+        for k in range(1, len(s.t_ns)):
+            f.predict(0.01, s.omega_b[k], s.f_b[k])
+        drift[rate] = float(np.linalg.norm(f.v_n))
+    assert drift[None] > 0.25
+    assert drift[2000.0] < 0.1 * drift[None]

@@ -228,6 +228,8 @@ class Navigator:
         self._realign_gap_ns = round(params.realign_gap_s * 1e9)
         self._t_prev_ns = -1
         self._nominal_dt_s = 0.0
+        self._zupt_prev = False
+        """The last step took a zero velocity (a rest may go on while the body rotates)."""
         # The eskf needs the rest detector whether or not the article's dead reckoning is on.
         self._dr = params.dead_reckoning.enabled or self._eskf
         dr_params = params.dead_reckoning
@@ -559,6 +561,7 @@ class Navigator:
                 sway_var_rad2=sway_rad**2,
             )
             self._ins_invalid = False
+            self._zupt_prev = True
         # Observation noise: rest AC RMS² mapped to angles, floored (see ArticleEkfParams).
         e = p.ekf
         tilt_var = max(e.obs_tilt_sigma_rad**2, float(np.sum(f_var)) * (2.0 / 3.0) / (g * g))
@@ -705,10 +708,14 @@ class Navigator:
             ins.bridge_gap(dt_s)
             self._ins_invalid = True
         at_rest = False
-        if not dr.rest.still:
+        # A zero velocity begins where nothing moves (a quiet gyro too: a smooth cruise
+        # is still to the accelerometer, never to a rolling wheel's gyro) and goes on
+        # through a sway or a turn about the sensor; the alignment ends at rest.
+        if not dr.rest.still or not (dr.at_rest or self._zupt_prev):
             ins.rest_ended()
         else:
             at_rest = ins.update_rest(self._omega_b, dt_s, dr.at_rest, dr.rest.gyro_ms_rad2_s2)
+        self._zupt_prev = at_rest
         if at_rest:
             flags |= NavFlags.AT_REST | NavFlags.ZUPT
             self._ins_invalid = False
