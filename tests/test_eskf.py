@@ -401,3 +401,23 @@ def test_a_sample_that_averages_its_period_is_integrated_at_its_middle():
         drift[rate] = float(np.linalg.norm(f.v_n))
     assert drift[None] > 0.25
     assert drift[2000.0] < 0.1 * drift[None]
+
+
+def test_a_chair_that_sways_at_a_stop_may_begin_a_rest_rotating():
+    """A push, then a stop where the body sways: with ``rest_start_rotating`` (kind chair)
+    the stop is a rest; without it (wheeled) a rest must begin with a quiet gyro."""
+
+    def push(t):
+        a = 0.3 if 4.0 <= t < 5.0 else -0.3 if 5.0 <= t < 6.0 else 0.0
+        return np.array([a, 0.0, 0.0])
+
+    s = synthetic.rotating(200, 6.0, _sway(0.5, 1.0, 10.0), f_extra_n=push, **NOISE)
+    t = (s.t_ns - s.t_ns[0]) * 1e-9
+    share = {}
+    for rotating in (True, False):
+        eskf = EskfParams(gravity_m_s2=G, rest_start_rotating=rotating)
+        nav = Navigator(NavigatorParams(filter="eskf", eskf=eskf, align_max_s=3.0))
+        _, flags = synthetic.run(nav, s)
+        share[rotating] = float(np.mean(flags[t > 8.0] & NavFlags.ZUPT > 0))
+    assert share[True] > 0.8
+    assert share[False] < 0.2

@@ -203,6 +203,13 @@ class EskfParams:
     constraint_tau_s: float = param(
         0.5, unit="s", gt=0, doc="correlation time of that velocity (bumps, body roll)"
     )
+    rest_start_rotating: bool = param(
+        False,
+        doc="a zero velocity may begin while the gyro shows rotation (a vehicle that sways "
+        "where it stands); off: it begins with a quiet gyro and goes on through rotation "
+        "(a wheeled robot's smooth cruise is still to the accelerometer, never to its "
+        "wheels' vibration in the gyro)",
+    )
     speed_sigma_m_s: float | None = param(
         None,
         unit="m/s",
@@ -246,6 +253,7 @@ class EskfParams:
 
 VEHICLE_KEYS = (
     "mag_tilt",
+    "rest_start_rotating",
     "planar",
     "nonholonomic",
     "constraint_sigma_m_s",
@@ -258,14 +266,15 @@ VEHICLE_KEYS = (
 VEHICLE_KINDS: dict[str, dict[str, bool | float]] = {
     "generic": {},
     "handheld": {"speed_sigma_m_s": 0.5},
-    "chair": {"planar": True, "mag_tilt": False},
+    "chair": {"planar": True, "mag_tilt": False, "rest_start_rotating": True},
     "wheeled": {"planar": True, "nonholonomic": True, "mag_tilt": False},
 }
 """What ``[vehicle] kind`` presets over the defaults (keys left unset): ``generic`` no
 constraint; ``handheld`` a device that stays within arm's reach (zero-mean velocity,
 0.5 m/s); ``chair`` a pushed chair on a floor (no vertical velocity; casters turn it
-any way); ``wheeled`` a robot on wheels that do not slip sideways (planar and
-non-holonomic, the IMU near the wheel axle)."""
+any way; it may sway where it stands, so a rest may begin rotating); ``wheeled`` a
+robot on wheels that do not slip sideways (planar and non-holonomic, the IMU near the
+wheel axle)."""
 
 
 def _dot(a: np.ndarray, b: np.ndarray) -> float:

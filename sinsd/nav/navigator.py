@@ -710,8 +710,10 @@ class Navigator:
         at_rest = False
         # A zero velocity begins where nothing moves (a quiet gyro too: a smooth cruise
         # is still to the accelerometer, never to a rolling wheel's gyro) and goes on
-        # through a sway or a turn about the sensor; the alignment ends at rest.
-        if not dr.rest.still or not (dr.at_rest or self._zupt_prev):
+        # through a sway or a turn about the sensor; the alignment ends at rest. A chair
+        # that sways where it stands may begin one rotating (rest_start_rotating).
+        begins = dr.at_rest or self._zupt_prev or p.eskf.rest_start_rotating
+        if not dr.rest.still or not begins:
             ins.rest_ended()
         else:
             at_rest = ins.update_rest(self._omega_b, dt_s, dr.at_rest, dr.rest.gyro_ms_rad2_s2)
