@@ -229,8 +229,9 @@ class EskfParams:
         unit="s",
         gt=0,
         doc="the longest a vehicle rolls with no measurable acceleration or vibration: a "
-        "rest proposed this long without a break is taken even against the filter's "
-        "velocity, whose variance is first widened by what the rest contradicts",
+        "rest proposed this long without a break, the gyro quiet throughout, is taken even "
+        "against the filter's velocity, whose variance is first widened by what the rest "
+        "contradicts",
     )
     rest_acc_tau_s: float = param(
         0.2,

@@ -409,12 +409,6 @@ class Navigator:
             means[i], rms[i] = e, math.sqrt(max(e2 - e * e, 0.0))
         return means, rms
 
-    def _align_excursion(self, mw: np.ndarray) -> float:
-        """RMS over the alignment of the rotation the gyro shows beyond a constant bias,
-        rad (largest axis): a sway oscillates the integrated angle about the mean rate's
-        line."""
-        return max(self._align_detrended(mw)[1])
-
     def _align_turned(self) -> float:
         """How far the integrated angle now is off the straight line (bias drift) fitted
         to it over the alignment, rad (largest axis): a turn bends away from it at once,
@@ -463,7 +457,7 @@ class Navigator:
         A variance counts motion too (sway): half that of successive differences,
         where slow motion has nearly cancelled, bounds the white part. The sway's
         amplitude is √2 × the RMS of the bias-free angle."""
-        sway = math.sqrt(2.0) * self._align_excursion(self._acc_w.mean())
+        sway = math.sqrt(2.0) * max(self._align_detrended(self._acc_w.mean())[1])
         if self._acc_dw.n < 2:
             return self._acc_w.var(), self._acc_f.var(), sway
         gyro_var = np.minimum(self._acc_w.var(), 0.5 * self._acc_dw.var())
