@@ -523,6 +523,7 @@ SECTIONS: Mapping[str, tuple[_Part, ...]] = MappingProxyType(
                     "align_max_s",
                     "align_angle_tol_rad",
                     "align_acc_tol_m_s2",
+                    "align_acc_tau_s",
                     "mag_max_age_s",
                     "max_gap_s",
                     "realign_gap_s",
@@ -594,6 +595,7 @@ SECTION_DOCS: Mapping[str, str] = MappingProxyType(
 RENAMED: Mapping[str, str] = MappingProxyType(
     {
         "navigation.align_gyro_tol_deg_s": "navigation.align_angle_tol_deg",
+        "vehicle.rest_start_rotating": "vehicle.rest_sway_max_deg",
         "dead_reckoning.rest_factor": "dead_reckoning.rest_enter_factor",
         "dead_reckoning.motion_factor": "dead_reckoning.rest_exit_factor",
         "dead_reckoning.drift": "dead_reckoning.drift_enabled",

@@ -309,7 +309,7 @@ def test_vehicle_kind_presets_the_constraints_it_does_not_override():
     assert wheeled.planar and wheeled.nonholonomic
     chair = config.from_mapping({"vehicle": {"kind": "chair", "planar": False}}).navigation.eskf
     assert not chair.planar and not chair.nonholonomic
-    assert chair.rest_start_rotating and not wheeled.rest_start_rotating
+    assert chair.rest_sway_max_rad > 0 and wheeled.rest_sway_max_rad == 0
     hand = config.from_mapping({"vehicle": {"kind": "handheld"}}).navigation.eskf
     assert hand.speed_sigma_m_s == 0.5
     generic = config.load(None).navigation.eskf

@@ -404,20 +404,90 @@ def test_a_sample_that_averages_its_period_is_integrated_at_its_middle():
 
 
 def test_a_chair_that_sways_at_a_stop_may_begin_a_rest_rotating():
-    """A push, then a stop where the body sways: with ``rest_start_rotating`` (kind chair)
-    the stop is a rest; without it (wheeled) a rest must begin with a quiet gyro."""
+    """A push, then a stop where the body sways: with ``rest_sway_max_rad`` (kind chair)
+    the stop is a rest; without it (wheeled) a rest must begin with a quiet gyro; and a
+    turn beyond the sway (here a turn about the sensor after the push) does not begin
+    one."""
 
     def push(t):
         a = 0.3 if 4.0 <= t < 5.0 else -0.3 if 5.0 <= t < 6.0 else 0.0
         return np.array([a, 0.0, 0.0])
 
     s = synthetic.rotating(200, 6.0, _sway(0.5, 1.0, 10.0), f_extra_n=push, **NOISE)
-    t = (s.t_ns - s.t_ns[0]) * 1e-9
+    turn = synthetic.rotating(200, 6.0, [(5.0, [0, 0, 0.3])], f_extra_n=push, **NOISE)
     share = {}
-    for rotating in (True, False):
-        eskf = EskfParams(gravity_m_s2=G, rest_start_rotating=rotating)
+    for sway_deg, stream in ((2.0, s), (0.0, s), (2.0, turn)):
+        eskf = EskfParams(gravity_m_s2=G, rest_sway_max_rad=math.radians(sway_deg))
         nav = Navigator(NavigatorParams(filter="eskf", eskf=eskf, align_max_s=3.0))
-        _, flags = synthetic.run(nav, s)
-        share[rotating] = float(np.mean(flags[t > 8.0] & NavFlags.ZUPT > 0))
-    assert share[True] > 0.8
-    assert share[False] < 0.2
+        _, flags = synthetic.run(nav, stream)
+        t = (stream.t_ns - stream.t_ns[0]) * 1e-9
+        share[sway_deg, stream is s] = float(np.mean(flags[t > 8.0] & NavFlags.ZUPT > 0))
+    assert share[2.0, True] > 0.8
+    assert share[0.0, True] < 0.2
+    assert share[2.0, False] < 0.2
+
+
+def _brake(rate_hz: float, excess_weight: float, seed: int) -> float:
+    """A push (0.4 m/s², 1 s), a 10 s cruise, the same braking to a stop, with gravity
+    the only aid: the velocity error at the stop, m/s."""
+    rng = np.random.default_rng(seed)
+    f = ErrorStateFilter(EskfParams(gravity_m_s2=G, acc_excess_weight=excess_weight))
+    dt, sa, sg = 1.0 / rate_hz, 0.02, 0.003
+    f.initialise(
+        quat.IDENTITY.copy(),
+        np.array([0.0, 0.0, G]),
+        np.array([0.0, 0.0, 1.0]),
+        np.array([0.0, 1.0, 0.0]),
+        np.zeros(3),
+        np.full(3, sg**2),
+        np.full(3, sa**2),
+        dt,
+        round(3 * rate_hz),
+        50.0,
+        math.radians(60.0),
+        0.01,
+    )
+    v, omega, f_b = 0.0, np.zeros(3), np.zeros(3)
+    for k in range(round(13.0 * rate_hz)):
+        t = (k + 1) * dt
+        a = 0.4 if t <= 1.0 else -0.4 if 11.0 < t <= 12.0 else 0.0
+        v += a * dt
+        omega[:] = rng.normal(0.0, sg, 3)
+        f_b[:] = rng.normal(0.0, sa, 3)
+        f_b += (a, 0.0, G)
+        f.predict(dt, omega, f_b)
+        f.update_gravity(dt, False)
+    return abs(float(f.v_n[0]) - v)
+
+
+@pytest.mark.parametrize("rate_hz", [100, 400])
+def test_a_braking_is_not_taken_for_tilt(rate_hz):
+    """With gravity the only aid, a braking after a cruise turns the specific force as a
+    tilt would; its unexplained horizontal acceleration weighs the gravity measurement
+    down, so the velocity (through its correlation with tilt) is not dragged off."""
+    blind = np.mean([_brake(rate_hz, 0.0, seed) for seed in range(3)])
+    seen = np.mean([_brake(rate_hz, 1.0, seed) for seed in range(3)])
+    assert blind > 0.1
+    assert seen < 0.4 * blind
+
+
+@pytest.mark.parametrize(("amplitude_m_s2", "hz"), [(0.45, 160.0), (0.25, 36.0)])
+def test_a_vibrating_robot_aligns_and_rests_at_a_fast_rate(amplitude_m_s2, hz):
+    """A motor's vibration through the whole run at 2 kHz, where the chip's decimation
+    filter no longer averages it: it neither restarts the alignment nor hides the stop
+    after a push (successive differences cancel a vibration sampled this fast, so the
+    detector's rest noise must not be taken from them)."""
+
+    def push(t):
+        a = 0.3 if 4.0 <= t < 5.0 else -0.3 if 5.0 <= t < 6.0 else 0.0
+        return np.array([a, 0.0, 0.0])
+
+    s = synthetic.rotating(2000, 4.0, [(5.0, [0, 0, 0])], f_extra_n=push, **NOISE)
+    t = (s.t_ns - s.t_ns[0]) * 1e-9
+    direction = np.array([0.3, -0.4, 0.866])
+    s.f_b += amplitude_m_s2 * np.sin(2 * math.pi * hz * t + 0.3)[:, None] * direction
+    nav = _eskf(align_max_s=3.0)
+    _, flags = synthetic.run(nav, s)
+    assert nav.counters.alignment_restarts == 0
+    assert np.all(flags[(t > 3.5) & (t < 4.0)] & NavFlags.ALIGNED)
+    assert np.mean(flags[t > 7.5] & NavFlags.ZUPT > 0) > 0.9

@@ -195,3 +195,22 @@ def test_stabilised_linear_motion_is_not_still():
         still.append(det.still)
     assert all(still[100:200])
     assert still[200:].index(False) < 25
+
+
+def test_stabilised_swing_is_the_turn_since_the_body_went_still():
+    """The rocking above stays within its ±0.8° (angle amplitude 0.1/2π rad); a steady
+    turn about the vertical, which leaves f alone, is still too but turns on and on."""
+    omega, f = _turning(800, 0.1)
+    det = detector(stabilised=True)
+    swing = []
+    for k in range(len(omega)):
+        det.update(k * DT_NS, omega[k], f[k])
+        swing.append(det.swing_rad if det.still else math.nan)
+    assert np.nanmax(swing[100:]) < 2 * 0.1 / (2 * math.pi) + 0.002
+    omega, f = quiet(400, seed=1)
+    omega[:, 2] += math.radians(20.0)
+    det = detector(stabilised=True)
+    feed(det, omega, f)
+    assert det.still and not det.at_rest
+    # From the start of the first full window, which began the still phase, to now.
+    assert det.swing_rad == pytest.approx(math.radians(20.0) * (400 - 1) * DT_NS * 1e-9, rel=0.1)

@@ -144,6 +144,13 @@ class EskfParams:
         "measurement's noise (3 would take the vertical part for all three axes; BROAD "
         "chose 0.03, the rest of the dynamics being in the floor and the χ² test)",
     )
+    acc_excess_weight: float = param(
+        1.0,
+        ge=0,
+        doc="weight of the unexplained horizontal acceleration (the low-passed "
+        "acceleration's excess over what tilt, bias and noise make of it) in the "
+        "gravity measurement's noise; 0 leaves the gravity blind to a braking",
+    )
     acc_dyn_tau_s: float = param(
         1.0,
         unit="s",
@@ -203,12 +210,14 @@ class EskfParams:
     constraint_tau_s: float = param(
         0.5, unit="s", gt=0, doc="correlation time of that velocity (bumps, body roll)"
     )
-    rest_start_rotating: bool = param(
-        False,
-        doc="a zero velocity may begin while the gyro shows rotation (a vehicle that sways "
-        "where it stands); off: it begins with a quiet gyro and goes on through rotation "
-        "(a wheeled robot's smooth cruise is still to the accelerometer, never to its "
-        "wheels' vibration in the gyro)",
+    rest_sway_max_rad: float = param(
+        0.0,
+        unit="rad",
+        ge=0,
+        doc="a zero velocity may begin while the gyro shows rotation if the body has "
+        "turned no more than this since the accelerometer went still (a vehicle that sways "
+        "where it stands; a turn goes beyond it); 0: it begins with a quiet gyro. Either "
+        "way it goes on through rotation (a turn about the sensor)",
     )
     speed_sigma_m_s: float | None = param(
         None,
@@ -254,7 +263,7 @@ class EskfParams:
 
 VEHICLE_KEYS = (
     "mag_tilt",
-    "rest_start_rotating",
+    "rest_sway_max_rad",
     "planar",
     "nonholonomic",
     "constraint_sigma_m_s",
@@ -267,7 +276,7 @@ VEHICLE_KEYS = (
 VEHICLE_KINDS: dict[str, dict[str, bool | float]] = {
     "generic": {},
     "handheld": {"speed_sigma_m_s": 0.5},
-    "chair": {"planar": True, "mag_tilt": False, "rest_start_rotating": True},
+    "chair": {"planar": True, "mag_tilt": False, "rest_sway_max_rad": 2.0 * DEG},
     "wheeled": {"planar": True, "nonholonomic": True, "mag_tilt": False},
 }
 """What ``[vehicle] kind`` presets over the defaults (keys left unset): ``generic`` no
@@ -551,11 +560,41 @@ class ErrorStateFilter:
         lp = min(dt_s / self.params.acc_dyn_tau_s, 1.0)
         dn = math.sqrt(_dot(f, f)) - self.g
         self._dyn2 += lp * (self.params.acc_dyn_weight * dn * dn - self._dyn2)
-        self._k[()] = min(dt_s / self.params.rest_acc_tau_s, 1.0)
+        alpha = min(dt_s / self.params.rest_acc_tau_s, 1.0)
+        self._k[()] = alpha
         np.subtract(a, self._a_lp, out=self._h3)
         np.multiply(self._h3, self._k, out=self._h3)
         self._a_lp += self._h3
+        # A horizontal acceleration the state cannot explain (a braking, a push, a turn's
+        # centripetal part) looks like tilt to the gravity measurement: its excess over
+        # what tilt, bias and noise make of the low-passed acceleration joins the
+        # dynamics at once and leaves with their correlation time.
+        excess = self._horizontal_excess(alpha) * self.params.acc_excess_weight
+        if excess > self._dyn2:
+            self._dyn2 = excess
         self._propagate(dt_s)
+
+    def _horizontal_excess(self, alpha: float) -> float:
+        """|a_lp,h|² minus its expectation from tilt, accelerometer bias and white
+        noise, m²/s⁴ (negative when the acceleration is explained)."""
+        al, up, P = self._a_lp, self.up_n, self.P
+        a_up = _dot(al, up)
+        ah2 = _dot(al, al) - a_up * a_up
+        th_up = ba_up = 0.0
+        tr_th = tr_ba = 0.0
+        for i in range(3):
+            tr_th += float(P[i, i])
+            tr_ba += float(P[12 + i, 12 + i])
+            for j in range(3):
+                w = float(up[i]) * float(up[j])
+                th_up += w * float(P[i, j])
+                ba_up += w * float(P[12 + i, 12 + j])
+        expected = (
+            self.g * self.g * (tr_th - th_up)
+            + (tr_ba - ba_up)
+            + 2.0 * self._r_acc * alpha / (2.0 - alpha)
+        )
+        return ah2 - expected
 
     def _propagate(self, dt_s: float) -> None:
         Phi, C = self._Phi, self._C

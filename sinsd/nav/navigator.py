@@ -114,7 +114,15 @@ class NavigatorParams:
         0.5,
         unit="m/s²",
         gt=0,
-        doc="specific force this far from its running mean is motion during the alignment",
+        doc="specific force, low-passed over align_acc_tau_s, this far from its running "
+        "mean is motion during the alignment",
+    )
+    align_acc_tau_s: float = param(
+        0.05,
+        unit="s",
+        gt=0,
+        doc="low-pass of that test: a motor's vibration (20 Hz and up) averages out, a "
+        "push or a shock does not",
     )
     mag_max_age_s: float = param(
         0.05, unit="s", gt=0, doc="a field sample older than this at its IMU step is dropped"
@@ -349,11 +357,16 @@ class Navigator:
             w, integ = self._omega_b, self._align_angle
             for i in range(3):
                 integ[i] += float(w[i]) * dt_s
+        f_lp = self._align_f_lp
+        if aw.n == 0:
+            f_lp[:] = self._f_b
+        else:
+            f_lp += min(dt_ns * 1e-9 / p.align_acc_tau_s, 1.0) * (self._f_b - f_lp)
         if aw.n >= 10:
             mf = af.mean()
             moving = (
                 self._align_turned() > p.align_angle_tol_rad
-                or float(np.linalg.norm(self._f_b - mf)) > p.align_acc_tol_m_s2
+                or float(np.linalg.norm(f_lp - mf)) > p.align_acc_tol_m_s2
             )
         duration_s = (t_ns - self._align_t0_ns) * 1e-9
         if self._dr:
@@ -396,6 +409,8 @@ class Navigator:
         self._acc_dw, self._acc_df = _Accumulator(), _Accumulator()
         """Successive differences of the rate and the specific force (white noise)."""
         self._align_prev = (np.zeros(3), np.zeros(3))
+        self._align_f_lp = np.zeros(3)
+        """The specific force low-passed over ``align_acc_tau_s``, m/s²."""
 
     def _align_detrended(self, mw: np.ndarray) -> tuple[list[float], list[float]]:
         """The integrated angle less the mean rate's line (bias drift), per axis: its
@@ -442,27 +457,43 @@ class Navigator:
         q_end = quat.mul(q_mean, dq)
         return q_end, quat.to_dcm(dq).T @ f_mean
 
-    def _rest_noise(self) -> tuple[np.ndarray, np.ndarray]:
-        """Per-axis variances of rate and specific force at the rest so far: the samples'
-        (article), their white part (error-state filter; see ``_align_noise``)."""
+    def _rest_noise(self) -> tuple[float, float]:
+        """Summed per-axis variances of rate and specific force at the rest so far, for
+        the detector: the samples' (article); the error-state filter's rest noise
+        (``_align_noise``)."""
         if self._eskf:
             w_var, f_var, _ = self._align_noise()
-            return w_var, f_var
-        return self._acc_w.var(), self._acc_f.var()
+        else:
+            w_var, f_var = self._acc_w.var(), self._acc_f.var()
+        return float(np.sum(w_var)), float(np.sum(f_var))
 
     def _align_noise(self) -> tuple[np.ndarray, np.ndarray, float]:
-        """Per-axis white-noise variances of rate and specific force, and the sway
-        amplitude (rad), from the alignment.
+        """Per-axis variances of rate and specific force at the alignment's rest, sway
+        taken out, and the sway amplitude (rad).
 
-        A variance counts motion too (sway): half that of successive differences,
-        where slow motion has nearly cancelled, bounds the white part. The sway's
+        A sway is motion: it rotates the rate's samples and gravity in the specific
+        force's. The rate's part is bounded by half the variance of successive
+        differences, where slow motion has nearly cancelled. The specific force keeps
+        its variance less what the sway's rotation of gravity put in (g² × the
+        bias-free angle's variance across the vertical): a motor's vibration stays in,
+        which a fast rate resolves and successive differences would cancel. The sway's
         amplitude is √2 × the RMS of the bias-free angle."""
-        sway = math.sqrt(2.0) * max(self._align_detrended(self._acc_w.mean())[1])
+        _, rms = self._align_detrended(self._acc_w.mean())
+        sway = math.sqrt(2.0) * max(rms)
+        w_var, f_var = self._acc_w.var(), self._acc_f.var()
         if self._acc_dw.n < 2:
-            return self._acc_w.var(), self._acc_f.var(), sway
-        gyro_var = np.minimum(self._acc_w.var(), 0.5 * self._acc_dw.var())
-        f_var = np.minimum(self._acc_f.var(), 0.5 * self._acc_df.var())
-        return gyro_var, f_var, sway
+            return w_var, f_var, sway
+        w_var = np.minimum(w_var, 0.5 * self._acc_dw.var())
+        f_white = np.minimum(f_var, 0.5 * self._acc_df.var())
+        f_mean = self._acc_f.mean()
+        g2 = float(f_mean @ f_mean)
+        up = f_mean / math.sqrt(g2)
+        for i in range(3):
+            # (δθ × up)_i = δθ_j up_k − δθ_k up_j, (i, j, k) cyclic.
+            j, k = (i + 1) % 3, (i + 2) % 3
+            rotated = g2 * (rms[j] ** 2 * float(up[k]) ** 2 + rms[k] ** 2 * float(up[j]) ** 2)
+            f_var[i] = max(float(f_white[i]), float(f_var[i]) - rotated)
+        return w_var, f_var, sway
 
     def _align_detect(self, duration_s: float) -> bool:
         """The stationary detector's verdict on the alignment: True at the first motion.
@@ -580,8 +611,8 @@ class Navigator:
                 self.a_n0,
                 self._up_n,
                 self._gyro_bias,
-                float(np.sum(w_var)),
-                float(np.sum(a_var)),
+                w_var,
+                a_var,
                 self._nominal_dt_s,
             )
 
@@ -705,8 +736,9 @@ class Navigator:
         # A zero velocity begins where nothing moves (a quiet gyro too: a smooth cruise
         # is still to the accelerometer, never to a rolling wheel's gyro) and goes on
         # through a sway or a turn about the sensor; the alignment ends at rest. A chair
-        # that sways where it stands may begin one rotating (rest_start_rotating).
-        begins = dr.at_rest or self._zupt_prev or p.eskf.rest_start_rotating
+        # that sways where it stands may begin one rotating, within its sway.
+        sway = p.eskf.rest_sway_max_rad
+        begins = dr.at_rest or self._zupt_prev or (sway > 0.0 and dr.rest.swing_rad <= sway)
         if not dr.rest.still or not begins:
             ins.rest_ended()
         else:

@@ -106,6 +106,8 @@ class StationaryDetector:
         "_means",
         "_n",
         "_q",
+        "_q_still",
+        "_qs",
         "_rest_n",
         "_rest_sum",
         "_ring",
@@ -126,6 +128,7 @@ class StationaryDetector:
         "gyro_tol_rad_s",
         "params",
         "still",
+        "swing_rad",
     )
 
     def __init__(self, params: StationaryParams) -> None:
@@ -153,6 +156,10 @@ class StationaryDetector:
         """Sum of f − f_ref over the current rest, m/s²."""
         self._q = [1.0, 0.0, 0.0, 0.0]
         """Stabilised: the gyro's rotation since the start, as a quaternion."""
+        self._qs = [0.0] * (self._cap * 4)
+        """Stabilised: that rotation after each sample, per ring slot."""
+        self._q_still = [1.0, 0.0, 0.0, 0.0]
+        """Stabilised: that rotation where the current still phase began."""
         self._t_last = -1
         self.reset()
 
@@ -172,6 +179,8 @@ class StationaryDetector:
         self.acc_var_m2_s4 = math.inf
         self.acc_norm_dev_m_s2 = math.inf
         self.acc_shift_m_s2 = 0.0
+        self.swing_rad = 0.0
+        """Stabilised: how far the body has turned since the still phase began, rad."""
 
     def _end_rest(self) -> None:
         self._rest_n = 0
@@ -250,6 +259,8 @@ class StationaryDetector:
         s[7] += d2
         self._t[self._head] = t_ns
         slot = self._head
+        qs, q = self._qs, self._q
+        qs[4 * slot], qs[4 * slot + 1], qs[4 * slot + 2], qs[4 * slot + 3] = q
         self._head = (self._head + 1) % cap
         self._n += 1
         self._since_recompute += 1
@@ -346,7 +357,7 @@ class StationaryDetector:
         means, s = self._means, self._sums
         if not quiet:
             self.still = False
-            self.acc_shift_m_s2 = 0.0
+            self.acc_shift_m_s2 = self.swing_rad = 0.0
             self._end_rest()
             return
         p = self.params
@@ -360,16 +371,20 @@ class StationaryDetector:
             self.acc_shift_m_s2 = math.sqrt(ex * ex + ey * ey + ez * ez)
             if self.acc_shift_m_s2 > max(p.acc_floor_m_s2, p.enter_factor * se):
                 return
-            # Its reference is this window's mean.
+            # Its reference is this window's mean; its rotation, the window's start.
             rs[0], rs[1], rs[2] = s[4], s[5], s[6]
             self._rest_n = self._n
             self.still = True
+            qs, j = self._qs, 4 * oldest_slot
+            self._q_still[:] = qs[j : j + 4]
+            self._swing()
             return
         k = 1.0 / self._rest_n
         ex, ey, ez = mx - rs[0] * k, my - rs[1] * k, mz - rs[2] * k
         self.acc_shift_m_s2 = math.sqrt(ex * ex + ey * ey + ez * ez)
         if self.acc_shift_m_s2 > max(p.acc_floor_m_s2, p.exit_factor * se):
             self.still = False
+            self.swing_rad = 0.0
             self._end_rest()
             return
         j = ((self._head - 1) % self._cap) * _FIELDS
@@ -379,3 +394,13 @@ class StationaryDetector:
         rs[2] += r[j + 6]
         self._rest_n += 1
         self.still = True
+        self._swing()
+
+    def _swing(self) -> None:
+        """The rotation angle from the still phase's start to now: 2 asin |vec(q₀⁻¹ q)|."""
+        a0, a1, a2, a3 = self._q_still
+        b0, b1, b2, b3 = self._q
+        x = a0 * b1 - a1 * b0 - a2 * b3 + a3 * b2
+        y = a0 * b2 + a1 * b3 - a2 * b0 - a3 * b1
+        z = a0 * b3 - a1 * b2 + a2 * b1 - a3 * b0
+        self.swing_rad = 2.0 * math.asin(min(1.0, math.sqrt(x * x + y * y + z * z)))
