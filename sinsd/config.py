@@ -491,7 +491,8 @@ class Config:
     source: str = "<defaults>"
     """Where it came from (file path or ``<defaults>``)."""
     document: Mapping[str, Mapping[str, Any]] = field(default_factory=lambda: MappingProxyType({}))
-    """The keys given (validated, paths resolved), for overrides on top of them."""
+    """The keys as given (validated; degrees and relative paths as written), for
+    overrides on top of them."""
     base_dir: Path = field(default_factory=Path.cwd)
     """Relative paths in the document are relative to this."""
 
@@ -750,7 +751,8 @@ def from_mapping(
     if cal:
         mag = load_magcal(cal)
         cfg = with_calibration(cfg, mag.hard_iron_uT, mag.soft_iron)
-    doc = MappingProxyType({s: MappingProxyType(t) for s, t in given.items()})
+    # The document as written (degrees, relative paths): override() parses it again.
+    doc = MappingProxyType({s: MappingProxyType(dict(t)) for s, t in data.items()})
     return dataclasses.replace(cfg, source=source, document=doc, base_dir=base_dir)
 
 

@@ -316,3 +316,20 @@ def test_vehicle_kind_presets_the_constraints_it_does_not_override():
     assert not generic.planar and generic.speed_sigma_m_s is None
     with pytest.raises(config.ConfigError, match="kind"):
         config.from_mapping({"vehicle": {"kind": "boat"}})
+
+
+def test_an_override_leaves_the_other_keys_as_they_were(tmp_path):
+    """override() parses the document again: its angles must still be in degrees and its
+    relative paths relative to the file (they were converted twice once)."""
+    path = tmp_path / "sinsd.toml"
+    path.write_text(
+        "[navigation]\nalign_angle_tol_deg = 3.0\n[vehicle]\nrest_sway_max_deg = 3.0\n"
+        '[daemon]\nstate_directory = "state"\n'
+    )
+    cfg = config.load(path)
+    again = config.override(cfg, "vehicle.kind", "chair")
+    for c in (cfg, again):
+        assert c.navigation.align_angle_tol_rad == pytest.approx(math.radians(3.0))
+        assert c.navigation.eskf.rest_sway_max_rad == pytest.approx(math.radians(3.0))
+    assert again.navigation.eskf.planar
+    assert again.daemon.state_directory == cfg.daemon.state_directory == str(tmp_path / "state")
