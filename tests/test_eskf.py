@@ -491,3 +491,29 @@ def test_a_vibrating_robot_aligns_and_rests_at_a_fast_rate(amplitude_m_s2, hz):
     assert nav.counters.alignment_restarts == 0
     assert np.all(flags[(t > 3.5) & (t < 4.0)] & NavFlags.ALIGNED)
     assert np.mean(flags[t > 7.5] & NavFlags.ZUPT > 0) > 0.9
+
+
+def test_a_forced_rest_resets_the_velocity_alone():
+    """A rest refused for rest_glide_max_s with a quiet gyro is taken against the
+    velocity: the velocity becomes zero, attitude, position and biases stay (had it been
+    a glide, they would otherwise take its error for theirs)."""
+    f = _filter(3)
+    f.P[VEL, VEL] = np.eye(3) * 1e-4  # sure of its 1 m/s: every proposal is refused
+    f.P[VEL, TH] = 1e-5  # and correlated with the tilt
+    f.P[TH, VEL] = 1e-5
+    dt = 0.01
+    omega = f.b_g.copy()
+    before = _clone(f)
+    steps = 0
+    while f.counters.rest_forced == 0:
+        assert steps * dt < f.params.rest_glide_max_s + 1.0
+        taken = f.update_rest(omega, dt, rate_quiet=True)
+        steps += 1
+    assert taken and f.counters.rest_refused == steps  # the forced one is refused first
+    assert np.abs(f.v_n).max() < 1e-3
+    dx = _error(before, f)
+    assert np.abs(dx[TH]).max() < 1e-9
+    for block in (POS, BA):
+        assert np.abs(dx[block]).max() < 1e-9
+    # (The zero angular rate that follows has no innovation here: ω is the bias.)
+    assert np.all(np.diag(f.P)[VEL] < 1e-3)

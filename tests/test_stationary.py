@@ -197,9 +197,10 @@ def test_stabilised_linear_motion_is_not_still():
     assert still[200:].index(False) < 25
 
 
-def test_stabilised_swing_is_the_turn_since_the_body_went_still():
-    """The rocking above stays within its ±0.8° (angle amplitude 0.1/2π rad); a steady
-    turn about the vertical, which leaves f alone, is still too but turns on and on."""
+def test_stabilised_swing_is_the_turn_over_the_window():
+    """The rocking above turns back and forth within ±0.9° (angle amplitude 0.1/2π rad);
+    a steady turn about the vertical, which leaves f alone, is still too but turns by
+    its rate × the window."""
     omega, f = _turning(800, 0.1)
     det = detector(stabilised=True)
     swing = []
@@ -212,5 +213,5 @@ def test_stabilised_swing_is_the_turn_since_the_body_went_still():
     det = detector(stabilised=True)
     feed(det, omega, f)
     assert det.still and not det.at_rest
-    # From the start of the first full window, which began the still phase, to now.
-    assert det.swing_rad == pytest.approx(math.radians(20.0) * (400 - 1) * DT_NS * 1e-9, rel=0.1)
+    window_s = det.params.window_s
+    assert det.swing_rad == pytest.approx(math.radians(20.0) * window_s, rel=0.05)

@@ -239,8 +239,7 @@ class EskfParams:
         gt=0,
         doc="the longest a vehicle rolls with no measurable acceleration or vibration: a "
         "rest proposed this long without a break, the gyro quiet throughout, is taken even "
-        "against the filter's velocity, whose variance is first widened by what the rest "
-        "contradicts",
+        "against the filter's velocity, as a reset of the velocity alone",
     )
     rest_acc_tau_s: float = param(
         0.2,
@@ -276,7 +275,7 @@ VEHICLE_KEYS = (
 VEHICLE_KINDS: dict[str, dict[str, bool | float]] = {
     "generic": {},
     "handheld": {"speed_sigma_m_s": 0.5},
-    "chair": {"planar": True, "mag_tilt": False, "rest_sway_max_rad": 2.0 * DEG},
+    "chair": {"planar": True, "mag_tilt": False, "rest_sway_max_rad": 3.0 * DEG},
     "wheeled": {"planar": True, "nonholonomic": True, "mag_tilt": False},
 }
 """What ``[vehicle] kind`` presets over the defaults (keys left unset): ``generic`` no
@@ -484,6 +483,7 @@ class ErrorStateFilter:
         self._a_prev.fill(0.0)
         self._a_lp.fill(0.0)
         self._dyn2 = 0.0
+        self._refused_s = 0.0
         # White-noise densities from the rest, floored: σ² per sample × period.
         self._q_gyro = max(float(np.mean(gyro_var)) * dt_s, p.gyro_noise_floor_rad_s_rthz**2)
         self._q_acc = max(float(np.mean(f_var)) * dt_s, p.acc_noise_floor_m_s2_rthz**2)
@@ -882,11 +882,15 @@ class ErrorStateFilter:
             self._refused_s = self._refused_s + dt_s if rate_quiet else 0.0
             if self._refused_s < p.rest_glide_max_s:
                 return False
-            # Too long to be a glide or a braking: the velocity and the tilt are wrong.
-            P, g2 = self.P, self.g * self.g
+            # Too long to be a glide: the velocity is forgotten (variance widened, its
+            # correlations dropped), so the zero resets it and nothing else. Had it been
+            # a glide after all, tilt and biases keep what they knew; the rests that follow
+            # pass their tests again and correct them as measurements.
+            P = self.P
+            P[VEL, :] = 0.0
+            P[:, VEL] = 0.0
             for i in range(3):
-                P[3 + i, 3 + i] += float(self.v_n[i]) ** 2
-                P[i, i] += float(self._a_lp[i]) ** 2 / g2
+                P[3 + i, 3 + i] = float(self.v_n[i]) ** 2 + p.zupt_sigma_m_s**2
             self.counters.rest_forced += 1
         self._refused_s = 0.0
         self._update(u, None)

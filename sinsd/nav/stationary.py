@@ -26,7 +26,9 @@ hovers near the noise, from passing for a rest.
 rotation since the start, bias removed): a body that sways or turns about the sensor
 keeps it constant, so ``still`` — no linear motion, the zero velocity the error-state
 filter wants — holds through a sway, and ``at_rest`` (still, and the gyro quiet too)
-says when the rate is the gyro's bias. Unstabilised, ``still`` is ``at_rest``.
+says when the rate is the gyro's bias. Unstabilised, ``still`` is ``at_rest``. While
+still, ``swing_rad`` is how far the gyro turned over the window: a sway stays within
+its peak-to-peak amplitude, a turn goes on by its rate × the window.
 
 A body moving perfectly smoothly at constant velocity looks exactly like one at
 rest to any inertial sensor; vibration is what gives it away. Per sample the
@@ -106,7 +108,6 @@ class StationaryDetector:
         "_means",
         "_n",
         "_q",
-        "_q_still",
         "_qs",
         "_rest_n",
         "_rest_sum",
@@ -158,8 +159,6 @@ class StationaryDetector:
         """Stabilised: the gyro's rotation since the start, as a quaternion."""
         self._qs = [0.0] * (self._cap * 4)
         """Stabilised: that rotation after each sample, per ring slot."""
-        self._q_still = [1.0, 0.0, 0.0, 0.0]
-        """Stabilised: that rotation where the current still phase began."""
         self._t_last = -1
         self.reset()
 
@@ -180,7 +179,7 @@ class StationaryDetector:
         self.acc_norm_dev_m_s2 = math.inf
         self.acc_shift_m_s2 = 0.0
         self.swing_rad = 0.0
-        """Stabilised: how far the body has turned since the still phase began, rad."""
+        """Stabilised: how far the body turned over the window while still, rad."""
 
     def _end_rest(self) -> None:
         self._rest_n = 0
@@ -371,13 +370,11 @@ class StationaryDetector:
             self.acc_shift_m_s2 = math.sqrt(ex * ex + ey * ey + ez * ez)
             if self.acc_shift_m_s2 > max(p.acc_floor_m_s2, p.enter_factor * se):
                 return
-            # Its reference is this window's mean; its rotation, the window's start.
+            # Its reference is this window's mean.
             rs[0], rs[1], rs[2] = s[4], s[5], s[6]
             self._rest_n = self._n
             self.still = True
-            qs, j = self._qs, 4 * oldest_slot
-            self._q_still[:] = qs[j : j + 4]
-            self._swing()
+            self._swing(oldest_slot)
             return
         k = 1.0 / self._rest_n
         ex, ey, ez = mx - rs[0] * k, my - rs[1] * k, mz - rs[2] * k
@@ -394,11 +391,14 @@ class StationaryDetector:
         rs[2] += r[j + 6]
         self._rest_n += 1
         self.still = True
-        self._swing()
+        self._swing(oldest_slot)
 
-    def _swing(self) -> None:
-        """The rotation angle from the still phase's start to now: 2 asin |vec(q₀⁻¹ q)|."""
-        a0, a1, a2, a3 = self._q_still
+    def _swing(self, oldest_slot: int) -> None:
+        """The rotation angle over the window: 2 asin |vec(q₀⁻¹ q)|, q₀ its oldest
+        sample's (a sway turns the body back and forth within its amplitude, a turn on
+        by its rate × the window)."""
+        qs, j = self._qs, 4 * oldest_slot
+        a0, a1, a2, a3 = qs[j], qs[j + 1], qs[j + 2], qs[j + 3]
         b0, b1, b2, b3 = self._q
         x = a0 * b1 - a1 * b0 - a2 * b3 + a3 * b2
         y = a0 * b2 + a1 * b3 - a2 * b0 - a3 * b1
