@@ -145,11 +145,13 @@ class EskfParams:
         "chose 0.03, the rest of the dynamics being in the floor and the χ² test)",
     )
     acc_excess_weight: float = param(
-        1.0,
+        0.0,
         ge=0,
         doc="weight of the unexplained horizontal acceleration (the low-passed "
         "acceleration's excess over what tilt, bias and noise make of it) in the "
-        "gravity measurement's noise; 0 leaves the gravity blind to a braking",
+        "gravity measurement's noise: 1 for a vehicle, whose brakings and turns last; 0 "
+        "where a tilt error beyond its variance is likelier than a lasting acceleration "
+        "(a hand-held turn: it would blind the gravity to its own error)",
     )
     acc_dyn_tau_s: float = param(
         1.0,
@@ -263,6 +265,7 @@ class EskfParams:
 VEHICLE_KEYS = (
     "mag_tilt",
     "rest_sway_max_rad",
+    "acc_excess_weight",
     "planar",
     "nonholonomic",
     "constraint_sigma_m_s",
@@ -275,15 +278,20 @@ VEHICLE_KEYS = (
 VEHICLE_KINDS: dict[str, dict[str, bool | float]] = {
     "generic": {},
     "handheld": {"speed_sigma_m_s": 0.5},
-    "chair": {"planar": True, "mag_tilt": False, "rest_sway_max_rad": 3.0 * DEG},
-    "wheeled": {"planar": True, "nonholonomic": True, "mag_tilt": False},
+    "chair": {
+        "planar": True,
+        "mag_tilt": False,
+        "rest_sway_max_rad": 3.0 * DEG,
+        "acc_excess_weight": 1.0,
+    },
+    "wheeled": {"planar": True, "nonholonomic": True, "mag_tilt": False, "acc_excess_weight": 1.0},
 }
 """What ``[vehicle] kind`` presets over the defaults (keys left unset): ``generic`` no
 constraint; ``handheld`` a device that stays within arm's reach (zero-mean velocity,
 0.5 m/s); ``chair`` a pushed chair on a floor (no vertical velocity; casters turn it
 any way; it may sway where it stands, so a rest may begin rotating); ``wheeled`` a
 robot on wheels that do not slip sideways (planar and non-holonomic, the IMU near the
-wheel axle)."""
+wheel axle). Both vehicles' lasting horizontal accelerations weigh the gravity down."""
 
 
 def _dot(a: np.ndarray, b: np.ndarray) -> float:
