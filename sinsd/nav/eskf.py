@@ -217,9 +217,9 @@ class EskfParams:
         unit="rad",
         ge=0,
         doc="a zero velocity may begin while the gyro shows rotation if the body has "
-        "turned no more than this since the accelerometer went still (a vehicle that sways "
-        "where it stands; a turn goes beyond it); 0: it begins with a quiet gyro. Either "
-        "way it goes on through rotation (a turn about the sensor)",
+        "turned no more than this over the stationary detector's window (a vehicle that "
+        "sways where it stands; a turn goes beyond it); 0: it begins with a quiet gyro. "
+        "Either way it goes on through rotation (a turn about the sensor)",
     )
     speed_sigma_m_s: float | None = param(
         None,
@@ -577,9 +577,11 @@ class ErrorStateFilter:
         # centripetal part) looks like tilt to the gravity measurement: its excess over
         # what tilt, bias and noise make of the low-passed acceleration joins the
         # dynamics at once and leaves with their correlation time.
-        excess = self._horizontal_excess(alpha) * self.params.acc_excess_weight
-        if excess > self._dyn2:
-            self._dyn2 = excess
+        weight = self.params.acc_excess_weight
+        if weight > 0.0:
+            excess = weight * self._horizontal_excess(alpha)
+            if excess > self._dyn2:
+                self._dyn2 = excess
         self._propagate(dt_s)
 
     def _horizontal_excess(self, alpha: float) -> float:
