@@ -517,3 +517,59 @@ def test_a_forced_rest_resets_the_velocity_alone():
         assert np.abs(dx[block]).max() < 1e-9
     # (The zero angular rate that follows has no innovation here: ω is the bias.)
     assert np.all(np.diag(f.P)[VEL] < 1e-3)
+
+
+
+def _chair_161(acc_excess_max_s: float) -> float:
+    """Development seed 161 of the scenario family (a chair at 100 Hz, a 13 mg turn-on
+    accelerometer bias, mounted): the largest horizontal position error, m."""
+    import dataclasses
+
+    from sinsd import config
+    from sinsd.pipeline import Pipeline
+    from sinsd.sim.family import draw, render
+
+    spec = draw(161)
+    run = render(spec)
+    base = config.from_mapping({"vehicle": {"kind": "chair"}}).navigation
+    soft, hard = spec.mag_errors.ideal_calibration()
+    params = dataclasses.replace(
+        base,
+        C_bs_imu=np.array(spec.C_bs_imu),
+        C_bs_mag=np.array(spec.C_bs_mag),
+        mag_hard_iron_uT=hard,
+        mag_soft_iron=soft,
+        eskf=dataclasses.replace(base.eskf, acc_excess_max_s=acc_excess_max_s),
+    )
+
+    class Sink:
+        k, k0, worst = 0, -1, 0.0
+
+        def imu(self, s):
+            pass
+
+        def mag(self, s):
+            pass
+
+        def solution(self, sol, s):
+            k = self.k
+            self.k += 1
+            if not sol.flags & NavFlags.ALIGNED:
+                return
+            if self.k0 < 0:
+                self.k0 = k
+            p_true = run.p_n_m[k] - run.p_n_m[self.k0]
+            self.worst = max(self.worst, float(np.hypot(*(sol.p_n_m[:2] - p_true[:2]))))
+
+    sink = Sink()
+    Pipeline(Navigator(params), sink, imu_period_s=1.0 / spec.imu_rate_hz).feed(run.samples())
+    return sink.worst
+
+
+def test_a_lasting_excess_fades_so_the_gravity_corrects_the_tilt():
+    """On a development seed the alignment put a turn-on bias into the tilt; after a
+    false rest the tilt error outgrew its variance, the excess term took it for a lasting
+    acceleration and kept the gravity away: the chair diverged by a kilometre. An excess
+    that lasts beyond acc_excess_max_s fades out."""
+    assert _chair_161(1e9) > 500.0
+    assert _chair_161(5.0) < 150.0

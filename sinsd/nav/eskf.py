@@ -153,6 +153,13 @@ class EskfParams:
         "where a tilt error beyond its variance is likelier than a lasting acceleration "
         "(a hand-held turn: it would blind the gravity to its own error)",
     )
+    acc_excess_max_s: float = param(
+        5.0,
+        unit="s",
+        gt=0,
+        doc="the longest a vehicle's horizontal acceleration lasts: an excess that goes on "
+        "fades out over this, so a tilt error cannot keep the gravity away from itself",
+    )
     acc_dyn_tau_s: float = param(
         1.0,
         unit="s",
@@ -266,6 +273,7 @@ VEHICLE_KEYS = (
     "mag_tilt",
     "rest_sway_max_rad",
     "acc_excess_weight",
+    "acc_excess_max_s",
     "planar",
     "nonholonomic",
     "constraint_sigma_m_s",
@@ -415,6 +423,8 @@ class ErrorStateFilter:
         self._cand_s = 0.0
         self._t_mag_prev_ns = -1
         self._dyn2 = 0.0
+        self._excess_s = 0.0
+        """How long the horizontal excess has lasted, s."""
         self._a_lp = np.zeros(3)
         """Linear acceleration low-passed over ``rest_acc_tau_s``, nav axes, m/s²."""
         self._refused_s = 0.0
@@ -491,6 +501,7 @@ class ErrorStateFilter:
         self._a_prev.fill(0.0)
         self._a_lp.fill(0.0)
         self._dyn2 = 0.0
+        self._excess_s = 0.0
         self._refused_s = 0.0
         # White-noise densities from the rest, floored: σ² per sample × period.
         self._q_gyro = max(float(np.mean(gyro_var)) * dt_s, p.gyro_noise_floor_rad_s_rthz**2)
@@ -579,7 +590,13 @@ class ErrorStateFilter:
         # dynamics at once and leaves with their correlation time.
         weight = self.params.acc_excess_weight
         if weight > 0.0:
-            excess = weight * self._horizontal_excess(alpha)
+            excess = self._horizontal_excess(alpha)
+            # A vehicle's acceleration ends; a tilt error beyond its variance does not:
+            # an excess that lasts fades out over acc_excess_max_s, the gravity then
+            # corrects what it is.
+            self._excess_s = self._excess_s + dt_s if excess > 0.0 else 0.0
+            fade = 1.0 - self._excess_s / self.params.acc_excess_max_s
+            excess *= weight * fade
             if excess > self._dyn2:
                 self._dyn2 = excess
         self._propagate(dt_s)
