@@ -519,7 +519,6 @@ def test_a_forced_rest_resets_the_velocity_alone():
     assert np.all(np.diag(f.P)[VEL] < 1e-3)
 
 
-
 def _chair_161(acc_excess_max_s: float) -> float:
     """Development seed 161 of the scenario family (a chair at 100 Hz, a 13 mg turn-on
     accelerometer bias, mounted): the largest horizontal position error, m."""
