@@ -597,6 +597,7 @@ RENAMED: Mapping[str, str] = MappingProxyType(
     {
         "navigation.align_gyro_tol_deg_s": "navigation.align_angle_tol_deg",
         "vehicle.rest_start_rotating": "vehicle.rest_sway_max_deg",
+        "eskf.rest_glide_max_s": "vehicle.rest_glide_max_s",
         "dead_reckoning.rest_factor": "dead_reckoning.rest_enter_factor",
         "dead_reckoning.motion_factor": "dead_reckoning.rest_exit_factor",
         "dead_reckoning.drift": "dead_reckoning.drift_enabled",

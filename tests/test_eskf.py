@@ -519,56 +519,80 @@ def test_a_forced_rest_resets_the_velocity_alone():
     assert np.all(np.diag(f.P)[VEL] < 1e-3)
 
 
-def _chair_161(acc_excess_max_s: float) -> float:
-    """Development seed 161 of the scenario family (a chair at 100 Hz, a 13 mg turn-on
-    accelerometer bias, mounted): the largest horizontal position error, m."""
-    import dataclasses
+def test_a_glide_broken_into_proposals_is_not_taken_for_a_rest():
+    """A robot's cruise the accelerometer cannot see, its rest proposals broken every
+    0.5 s by a bump: the velocity's variance grows (tilt) until 0.6 m/s would pass against
+    it, but the velocity has not changed since the first proposal, so no rest is taken. A
+    braking changes it, and the stop after it is taken."""
+    f = _broken_glide(600.0)
+    assert 0.6**2 / f.P[3, 3] < f._rest_gate  # the velocity alone no longer refuses it
+    assert f.counters.zupt == 0 and f.counters.rest_refused > 0
+    dt, omega = 0.01, np.zeros(3)
+    brake = np.array([-0.3, 0.0, G])
+    for _ in range(200):
+        f.predict(dt, omega, brake)
+        f.rest_ended(dt)
+    for _ in range(100):
+        f.predict(dt, omega, np.array([0.0, 0.0, G]))
+        f.update_rest(omega, dt, rate_quiet=True)
+    assert f.counters.zupt > 50
+    assert np.abs(f.v_n).max() < 0.01
 
-    from sinsd import config
-    from sinsd.pipeline import Pipeline
-    from sinsd.sim.family import draw, render
 
-    spec = draw(161)
-    run = render(spec)
-    base = config.from_mapping({"vehicle": {"kind": "chair"}}).navigation
-    soft, hard = spec.mag_errors.ideal_calibration()
-    params = dataclasses.replace(
-        base,
-        C_bs_imu=np.array(spec.C_bs_imu),
-        C_bs_mag=np.array(spec.C_bs_mag),
-        mag_hard_iron_uT=hard,
-        mag_soft_iron=soft,
-        eskf=dataclasses.replace(base.eskf, acc_excess_max_s=acc_excess_max_s),
+def test_a_glide_is_held_no_longer_than_the_vehicle_glides():
+    """The same cruise for a vehicle that glides 5 s at most (a pushed chair): past
+    that, the rest is tested against the velocity's present variance, and taken."""
+    assert _broken_glide(5.0).counters.zupt > 0
+
+
+def _broken_glide(glide_max_s: float) -> ErrorStateFilter:
+    """20 s of a 0.6 m/s cruise, level, tilt known to 0.5°, no aid but rest proposals
+    that a bump breaks every 0.5 s."""
+    f = ErrorStateFilter(EskfParams(rest_glide_max_s=glide_max_s))
+    up, north = np.array([0.0, 0.0, 1.0]), np.array([0.0, 1.0, 0.0])
+    f_b = np.array([0.0, 0.0, G])
+    dt, omega = 0.01, np.zeros(3)
+    f.initialise(
+        quat.IDENTITY.copy(), f_b, up, north, omega, np.full(3, 1e-6), np.full(3, 1e-4),
+        dt, 200, 50.0, math.radians(60.0), 0.01,
+    )  # fmt: skip
+    f.v_n[:] = (0.6, 0.0, 0.0)
+    f.P[TH, TH] = np.eye(3) * math.radians(0.5) ** 2
+    for k in range(2000):
+        f.predict(dt, omega, f_b)
+        if k % 50 < 45:
+            f.update_rest(omega, dt, rate_quiet=True)
+        else:
+            f.rest_ended(dt)
+    return f
+
+
+def _tilt_after(acc_excess_max_s: float) -> float:
+    """A moving vehicle's filter 1° off in tilt but sure of it to 0.05° (as after a false
+    rest), gravity its only aid: the tilt error after 20 s, rad."""
+    f = ErrorStateFilter(
+        EskfParams(gravity_m_s2=G, acc_excess_weight=1.0, acc_excess_max_s=acc_excess_max_s)
     )
-
-    class Sink:
-        k, k0, worst = 0, -1, 0.0
-
-        def imu(self, s):
-            pass
-
-        def mag(self, s):
-            pass
-
-        def solution(self, sol, s):
-            k = self.k
-            self.k += 1
-            if not sol.flags & NavFlags.ALIGNED:
-                return
-            if self.k0 < 0:
-                self.k0 = k
-            p_true = run.p_n_m[k] - run.p_n_m[self.k0]
-            self.worst = max(self.worst, float(np.hypot(*(sol.p_n_m[:2] - p_true[:2]))))
-
-    sink = Sink()
-    Pipeline(Navigator(params), sink, imu_period_s=1.0 / spec.imu_rate_hz).feed(run.samples())
-    return sink.worst
+    dt = 0.01
+    f.initialise(
+        quat.IDENTITY.copy(), np.array([0.0, 0.0, G]), np.array([0.0, 0.0, 1.0]),
+        np.array([0.0, 1.0, 0.0]), np.zeros(3), np.full(3, 1e-8), np.full(3, 1e-6),
+        dt, 200, 50.0, math.radians(60.0), 0.01,
+    )  # fmt: skip
+    f.P[TH, TH] = np.eye(3) * math.radians(0.05) ** 2
+    tilt = math.radians(1.0)
+    up_b = np.array([math.sin(tilt), 0.0, math.cos(tilt)])  # the body leans about y
+    for _ in range(2000):
+        f.predict(dt, np.zeros(3), G * up_b)
+        f.update_gravity(dt, False)
+    up_est_b = quat.rotate(quat.conj(f.q_nb), np.array([0.0, 0.0, 1.0]))
+    return math.acos(min(1.0, float(up_est_b @ up_b)))
 
 
 def test_a_lasting_excess_fades_so_the_gravity_corrects_the_tilt():
-    """On a development seed the alignment put a turn-on bias into the tilt; after a
-    false rest the tilt error outgrew its variance, the excess term took it for a lasting
-    acceleration and kept the gravity away: the chair diverged by a kilometre. An excess
-    that lasts beyond acc_excess_max_s fades out."""
-    assert _chair_161(1e9) > 500.0
-    assert _chair_161(5.0) < 150.0
+    """A tilt error beyond its variance looks, to the excess term, like a lasting
+    horizontal acceleration, and keeps the gravity away from it (on a development chair
+    the filter diverged by a kilometre so). An excess that lasts beyond acc_excess_max_s
+    fades out, and the gravity corrects the tilt."""
+    assert _tilt_after(1e9) > math.radians(0.5)
+    assert _tilt_after(5.0) < 0.5 * _tilt_after(1e9)

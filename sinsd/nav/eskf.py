@@ -248,7 +248,8 @@ class EskfParams:
         gt=0,
         doc="the longest a vehicle rolls with no measurable acceleration or vibration: a "
         "rest proposed this long without a break, the gyro quiet throughout, is taken even "
-        "against the filter's velocity, as a reset of the velocity alone",
+        "against the filter's velocity, as a reset of the velocity alone (a pushed chair "
+        "slows within seconds; a robot under a motion controller cruises for minutes)",
     )
     rest_acc_tau_s: float = param(
         0.2,
@@ -271,6 +272,7 @@ class EskfParams:
 
 VEHICLE_KEYS = (
     "mag_tilt",
+    "rest_glide_max_s",
     "rest_sway_max_rad",
     "acc_excess_weight",
     "acc_excess_max_s",
@@ -292,14 +294,21 @@ VEHICLE_KINDS: dict[str, dict[str, bool | float]] = {
         "rest_sway_max_rad": 3.0 * DEG,
         "acc_excess_weight": 1.0,
     },
-    "wheeled": {"planar": True, "nonholonomic": True, "mag_tilt": False, "acc_excess_weight": 1.0},
+    "wheeled": {
+        "planar": True,
+        "nonholonomic": True,
+        "mag_tilt": False,
+        "acc_excess_weight": 1.0,
+        "rest_glide_max_s": 600.0,
+    },
 }
 """What ``[vehicle] kind`` presets over the defaults (keys left unset): ``generic`` no
 constraint; ``handheld`` a device that stays within arm's reach (zero-mean velocity,
 0.5 m/s); ``chair`` a pushed chair on a floor (no vertical velocity; casters turn it
 any way; it may sway where it stands, so a rest may begin rotating); ``wheeled`` a
 robot on wheels that do not slip sideways (planar and non-holonomic, the IMU near the
-wheel axle). Both vehicles' lasting horizontal accelerations weigh the gravity down."""
+wheel axle; its motion controller may hold a speed for minutes, so a long glide is no
+sign of a stop). Both vehicles' lasting horizontal accelerations weigh the gravity down."""
 
 
 def _dot(a: np.ndarray, b: np.ndarray) -> float:
@@ -428,6 +437,16 @@ class ErrorStateFilter:
         self._a_lp = np.zeros(3)
         """Linear acceleration low-passed over ``rest_acc_tau_s``, nav axes, m/s²."""
         self._refused_s = 0.0
+        self._proposed = False
+        """Whether a rest has been proposed since the velocity last changed."""
+        self._S_proposal_inv = np.zeros((3, 3))
+        """(P_v + R)⁻¹ where that first proposal came, s²/m²."""
+        self._v_proposal = np.zeros(3)
+        """The velocity where that first proposal came, nav axes, m/s."""
+        self._tr_proposal = 0.0
+        """tr(P_v + R) there, m²/s²."""
+        self._proposal_s = 0.0
+        """Time since then, s."""
         # Buffers.
         self._Phi = np.eye(N_ERR)
         self._tmp = np.zeros((N_ERR, N_ERR))
@@ -503,6 +522,7 @@ class ErrorStateFilter:
         self._dyn2 = 0.0
         self._excess_s = 0.0
         self._refused_s = 0.0
+        self._proposed = False
         # White-noise densities from the rest, floored: σ² per sample × period.
         self._q_gyro = max(float(np.mean(gyro_var)) * dt_s, p.gyro_noise_floor_rad_s_rthz**2)
         self._q_acc = max(float(np.mean(f_var)) * dt_s, p.acc_noise_floor_m_s2_rthz**2)
@@ -896,10 +916,21 @@ class ErrorStateFilter:
         p, u = self.params, self._zero_v
         np.negative(self.v_n, out=u.y)
         u.diagonal_R(p.zupt_sigma_m_s**2)
-        S = u.S
-        np.add(self.P[VEL, VEL], u.R, out=S)
-        _lapack.inv(S, out=u.Sinv)
-        np.matmul(u.y, u.Sinv, out=u.ySinv)
+        # A vehicle does not come to rest without changing its velocity: until the filter's
+        # velocity has left the one of the first proposal by more than was known of it
+        # there (or for longer than the vehicle glides), the rest is tested against that
+        # knowledge. Against the covariance grown since (tilt, while it glides), a glide
+        # would pass once it had gone on long enough, at one of the proposals a bump
+        # breaks it into.
+        self._proposal_s += dt_s
+        if not self._proposed or self._velocity_changed():
+            self._proposed = True
+            np.add(self.P[VEL, VEL], u.R, out=u.S)
+            _lapack.inv(u.S, out=self._S_proposal_inv)
+            self._tr_proposal = float(u.S[0, 0]) + float(u.S[1, 1]) + float(u.S[2, 2])
+            self._proposal_s = 0.0
+            self._v_proposal[:] = self.v_n
+        np.matmul(u.y, self._S_proposal_inv, out=u.ySinv)
         moving = self._quad(u) > self._rest_gate
         accelerating = not moving and self._accelerating(dt_s)
         if moving or accelerating:
@@ -920,6 +951,8 @@ class ErrorStateFilter:
                 P[3 + i, 3 + i] = float(self.v_n[i]) ** 2 + p.zupt_sigma_m_s**2
             self.counters.rest_forced += 1
         self._refused_s = 0.0
+        # Taken, the rest is what is known of the velocity from here on.
+        self._proposed = False
         self._update(u, None)
         self.counters.zupt += 1
         if not rate_quiet:
@@ -951,9 +984,24 @@ class ErrorStateFilter:
         np.matmul(u.y, u.Sinv, out=u.ySinv)
         return self._quad(u) > self._rest_gate
 
-    def rest_ended(self) -> None:
-        """The detector sees motion: a refused rest proposal is over."""
+    def _velocity_changed(self) -> bool:
+        """Whether the velocity has left the one of the first proposal by more than was
+        known of it there (χ² at the rest level; |Δv|²/tr S bounds it from below), or
+        that was longer ago than the vehicle glides (``rest_glide_max_s``)."""
+        if self._proposal_s > self.params.rest_glide_max_s:
+            return True
+        d2 = 0.0
+        for i in range(3):
+            d = float(self.v_n[i]) - float(self._v_proposal[i])
+            d2 += d * d
+        return d2 > self._rest_gate * self._tr_proposal
+
+    def rest_ended(self, dt_s: float) -> None:
+        """The detector sees motion: a rest proposal is over."""
         self._refused_s = 0.0
+        self._proposal_s += dt_s
+        if self._proposed and self._velocity_changed():
+            self._proposed = False
 
     def update_constraints(self, dt_s: float) -> None:
         """The vehicle's pseudo-measurements (planar, non-holonomic, speed), if set."""

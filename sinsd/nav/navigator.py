@@ -740,7 +740,7 @@ class Navigator:
         sway = p.eskf.rest_sway_max_rad
         begins = dr.at_rest or self._zupt_prev or (sway > 0.0 and dr.rest.swing_rad <= sway)
         if not dr.rest.still or not begins:
-            ins.rest_ended()
+            ins.rest_ended(dt_s)
         else:
             at_rest = ins.update_rest(self._omega_b, dt_s, dr.at_rest, dr.rest.gyro_ms_rad2_s2)
         self._zupt_prev = at_rest
