@@ -985,16 +985,16 @@ class ErrorStateFilter:
         return self._quad(u) > self._rest_gate
 
     def _velocity_changed(self) -> bool:
-        """Whether the velocity has left the one of the first proposal by more than was
-        known of it there (χ² at the rest level; |Δv|²/tr S bounds it from below), or
-        that was longer ago than the vehicle glides (``rest_glide_max_s``)."""
+        """Whether the speed has left the one of the first proposal by more than was known
+        of the velocity there (χ² at the rest level, bounded from below by tr S), or that
+        was longer ago than the vehicle glides (``rest_glide_max_s``). A turn changes the
+        velocity, not the speed, and a stop needs the speed to change."""
         if self._proposal_s > self.params.rest_glide_max_s:
             return True
-        d2 = 0.0
-        for i in range(3):
-            d = float(self.v_n[i]) - float(self._v_proposal[i])
-            d2 += d * d
-        return d2 > self._rest_gate * self._tr_proposal
+        d = math.sqrt(_dot(self.v_n, self.v_n)) - math.sqrt(
+            _dot(self._v_proposal, self._v_proposal)
+        )
+        return d * d > self._rest_gate * self._tr_proposal
 
     def rest_ended(self, dt_s: float) -> None:
         """The detector sees motion: a rest proposal is over."""
