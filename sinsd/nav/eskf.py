@@ -438,11 +438,11 @@ class ErrorStateFilter:
         """Linear acceleration low-passed over ``rest_acc_tau_s``, nav axes, m/s²."""
         self._refused_s = 0.0
         self._proposed = False
-        """Whether a rest has been proposed since the velocity last changed."""
+        """Whether a rest has been proposed since the speed last changed."""
         self._S_proposal_inv = np.zeros((3, 3))
         """(P_v + R)⁻¹ where that first proposal came, s²/m²."""
-        self._v_proposal = np.zeros(3)
-        """The velocity where that first proposal came, nav axes, m/s."""
+        self._speed_proposal = 0.0
+        """The speed where that first proposal came, m/s."""
         self._tr_proposal = 0.0
         """tr(P_v + R) there, m²/s²."""
         self._proposal_s = 0.0
@@ -916,20 +916,20 @@ class ErrorStateFilter:
         p, u = self.params, self._zero_v
         np.negative(self.v_n, out=u.y)
         u.diagonal_R(p.zupt_sigma_m_s**2)
-        # A vehicle does not come to rest without changing its velocity: until the filter's
-        # velocity has left the one of the first proposal by more than was known of it
-        # there (or for longer than the vehicle glides), the rest is tested against that
-        # knowledge. Against the covariance grown since (tilt, while it glides), a glide
-        # would pass once it had gone on long enough, at one of the proposals a bump
-        # breaks it into.
+        # A vehicle does not come to rest without changing its speed: until the filter's
+        # speed has left the one of the first proposal by more than was known of the
+        # velocity there (or for longer than the vehicle glides), the rest is tested
+        # against that knowledge. Against the covariance grown since (tilt, while it
+        # glides), a glide would pass once it had gone on long enough, at one of the
+        # proposals a bump breaks it into.
         self._proposal_s += dt_s
-        if not self._proposed or self._velocity_changed():
+        if not self._proposed or self._speed_changed():
             self._proposed = True
             np.add(self.P[VEL, VEL], u.R, out=u.S)
             _lapack.inv(u.S, out=self._S_proposal_inv)
             self._tr_proposal = float(u.S[0, 0]) + float(u.S[1, 1]) + float(u.S[2, 2])
             self._proposal_s = 0.0
-            self._v_proposal[:] = self.v_n
+            self._speed_proposal = math.sqrt(_dot(self.v_n, self.v_n))
         np.matmul(u.y, self._S_proposal_inv, out=u.ySinv)
         moving = self._quad(u) > self._rest_gate
         accelerating = not moving and self._accelerating(dt_s)
@@ -984,24 +984,23 @@ class ErrorStateFilter:
         np.matmul(u.y, u.Sinv, out=u.ySinv)
         return self._quad(u) > self._rest_gate
 
-    def _velocity_changed(self) -> bool:
+    def _speed_changed(self) -> bool:
         """Whether the speed has left the one of the first proposal by more than was known
         of the velocity there (χ² at the rest level, bounded from below by tr S), or that
         was longer ago than the vehicle glides (``rest_glide_max_s``). A turn changes the
         velocity, not the speed, and a stop needs the speed to change."""
         if self._proposal_s > self.params.rest_glide_max_s:
             return True
-        d = math.sqrt(_dot(self.v_n, self.v_n)) - math.sqrt(
-            _dot(self._v_proposal, self._v_proposal)
-        )
+        d = math.sqrt(_dot(self.v_n, self.v_n)) - self._speed_proposal
         return d * d > self._rest_gate * self._tr_proposal
 
     def rest_ended(self, dt_s: float) -> None:
         """The detector sees motion: a rest proposal is over."""
         self._refused_s = 0.0
-        self._proposal_s += dt_s
-        if self._proposed and self._velocity_changed():
-            self._proposed = False
+        if self._proposed:
+            self._proposal_s += dt_s
+            if self._speed_changed():
+                self._proposed = False
 
     def update_constraints(self, dt_s: float) -> None:
         """The vehicle's pseudo-measurements (planar, non-holonomic, speed), if set."""
