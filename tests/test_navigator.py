@@ -319,3 +319,77 @@ def test_alignment_completes_while_the_body_sways(estimator):
     first = int(np.argmax(flags & NavFlags.ALIGNED))
     assert flags[-1] & NavFlags.ALIGNED
     assert first / 200 < 6.3  # before the end of the sway and the turn
+
+
+def _heading_deg(q_est: np.ndarray, q_true: np.ndarray) -> np.ndarray:
+    """Heading error (rotation about ENU up), degrees."""
+    e = (
+        Rotation.from_quat(q_est, scalar_first=True)
+        * Rotation.from_quat(q_true, scalar_first=True).inv()
+    )
+    return np.degrees(np.abs(e.as_rotvec()[:, 2]))
+
+
+def _run_with_hard_iron(filt: str, calibrate_at: int | None):
+    """A turning body whose chip reads its field plus a hard iron; the calibration that
+    removes it is set at sample ``calibrate_at`` (None: never)."""
+    hard = np.array([12.0, -8.0, 5.0])
+    s = rotating(200.0, 4.0, [(20.0, [0.0, 0.0, 0.3]), (20.0, [0.0, 0.0, -0.3])] * 2, seed=3,
+                 gyro_sigma=1e-3, acc_sigma=1e-2, mag_sigma=0.1)  # fmt: skip
+    s.m_b = s.m_b + hard
+    nav = Navigator(NavigatorParams(filter=filt, align_max_s=3.0))
+    n = len(s.t_ns)
+    q = np.zeros((n, 4))
+    flags = np.zeros(n, dtype=np.int64)
+    for k in range(n):
+        if k == calibrate_at:
+            nav.set_calibration(hard, np.eye(3))
+        nav.push_mag(mag_sample(s, k))
+        sol = nav.step_imu(imu_sample(s, k))
+        q[k], flags[k] = sol.q_nb, int(sol.flags)
+    return s, q, flags
+
+
+@pytest.mark.parametrize("filt", ["eskf", "article"])
+def test_a_new_calibration_is_taken_without_losing_the_alignment(filt):
+    """A calibration set while navigating (as over Zenoh) takes the hard iron's heading
+    error away, while the alignment, the attitude's continuity and the field's use survive
+    the change; the same run without it keeps the error."""
+    rate = 200
+    k_cal = 44 * rate
+    s, q, flags = _run_with_hard_iron(filt, k_cal)
+    _, q_uncal, _ = _run_with_hard_iron(filt, None)
+    aligned = (flags & NavFlags.ALIGNED) > 0
+    assert aligned[5 * rate :].all()  # never lost, before or after the change
+    err, err_uncal = _heading_deg(q, s.q_nb), _heading_deg(q_uncal, s.q_nb)
+    late = slice(k_cal + 15 * rate, None)
+    assert err_uncal[late].max() > 5.0  # the hard iron shows
+    if filt == "eskf":
+        assert err[late].mean() < 0.35 * err_uncal[late].mean()
+        assert err[-rate:].mean() < 1.0
+    else:  # the article's filter turns its heading more slowly: converging, not there yet
+        assert err[-rate:].mean() < 0.7 * err[k_cal : k_cal + rate].mean()
+    # No jump at the change: the attitude moves on as it was.
+    step = angle_deg(q[k_cal - 1 : k_cal + 1], q[k_cal - 2 : k_cal])
+    assert step.max() < 0.5
+    used = (flags[k_cal + 2 * rate :] & NavFlags.MAG_USED) > 0
+    assert used.mean() > 0.5  # the field is used again under its new reference
+
+
+def test_a_calibration_during_the_alignment_restarts_it():
+    s = rotating(200.0, 6.0, [])
+    nav = Navigator(NavigatorParams(align_max_s=3.0))
+    for k in range(200):
+        nav.push_mag(mag_sample(s, k))
+        nav.step_imu(imu_sample(s, k))
+    assert not nav.aligned
+    nav.set_calibration(np.zeros(3), np.eye(3))
+    t_restart = k_aligned = None
+    for k in range(200, len(s.t_ns)):
+        nav.push_mag(mag_sample(s, k))
+        if nav.step_imu(imu_sample(s, k)).flags & NavFlags.ALIGNED and k_aligned is None:
+            k_aligned = k
+    t_restart = (k_aligned - 200) / 200.0
+    assert t_restart >= 2.9  # a whole alignment after the change, not the rest of the old one
+    with pytest.raises(ValueError, match="finite"):
+        nav.set_calibration(np.array([np.nan, 0, 0]), np.eye(3))

@@ -430,6 +430,7 @@ class ErrorStateFilter:
         self._cand_norm = 0.0
         self._cand_dip = 0.0
         self._cand_s = 0.0
+        self._relearn_field = False
         self._t_mag_prev_ns = -1
         self._dyn2 = 0.0
         self._excess_s = 0.0
@@ -800,6 +801,11 @@ class ErrorStateFilter:
         if norm <= 0.0 or m_h <= 1e-9:
             return -1
         dip = math.atan2(-m_up, m_h)
+        if self._relearn_field:
+            # A new calibration: its field is the reference from here on.
+            self._relearn_field = False
+            self.mag_norm_ref, self.mag_dip_ref, self._cand_s = norm, dip, 0.0
+            return -1
         # Disturbance: norm and dip against the reference, their spreads widened by
         # the tilt uncertainty (it moves the dip).
         P = self.P
@@ -1036,6 +1042,16 @@ class ErrorStateFilter:
         self.a_n.fill(0.0)
 
     # -- outputs -----------------------------------------------------------------
+
+    def relearn_field(self) -> None:
+        """Take the next field sample's norm and dip as the reference (the magnetometer's
+        calibration changed); attitude, velocity and position are kept."""
+        self._relearn_field = True
+
+    def sample_noise_var(self) -> tuple[float, float]:
+        """Per-sample white-noise variance of rate, (rad/s)², and specific force, (m/s²)²,
+        as learnt at the rest that started the filter (0 before it)."""
+        return self._r_gyro, self._r_acc
 
     def attitude_variance_n(self, out: np.ndarray) -> np.ndarray:
         for i in range(3):

@@ -237,6 +237,7 @@ class Navigator:
         self._t_prev_ns = -1
         self._nominal_dt_s = 0.0
         self._zupt_prev = False
+        self._relearn_mag_gates = False
         """The last step took a zero velocity (a rest may go on while the body rotates)."""
         # The eskf needs the rest detector whether or not the article's dead reckoning is on.
         self._dr = params.dead_reckoning.enabled or self._eskf
@@ -265,6 +266,38 @@ class Navigator:
     def gyro_bias_b_rad_s(self) -> np.ndarray:
         """The gyro bias in use, body axes, rad/s."""
         return self.ins.b_g if self._eskf else self._gyro_bias
+
+    def set_calibration(self, hard_iron_uT: np.ndarray, soft_iron: np.ndarray) -> None:
+        """A new magnetometer calibration (``m_cal = soft_iron · (m − hard_iron_uT)``, chip
+        axes, µT) while navigating: attitude, velocity and position are kept and the field
+        reference (norm, dip) is learnt again from the next sample. During the initial
+        alignment, which averages the calibrated field, the alignment starts over."""
+        hard = np.asarray(hard_iron_uT, dtype=float)
+        soft = np.asarray(soft_iron, dtype=float)
+        if (
+            hard.shape != (3,)
+            or soft.shape != (3, 3)
+            or not (np.all(np.isfinite(hard)) and np.all(np.isfinite(soft)))
+        ):
+            raise ValueError("a calibration is a finite hard iron (3,) and soft iron (3, 3)")
+        self._hard_iron[:] = hard
+        self._soft_iron[:] = soft
+        self._mag_pending = False  # calibrated with the old values
+        if not self._aligned:
+            self.reset()
+            return
+        if self._eskf:
+            self.ins.relearn_field()
+        else:
+            self._relearn_mag_gates = True
+
+    def sample_noise_var(self) -> tuple[float, float]:
+        """Per-sample white-noise variance the filter assumes for the body rate, (rad/s)²,
+        and the specific force, (m/s²)²: learnt at the initial rest; (0, 0), unknown,
+        before it or with the article's filter."""
+        if not (self._eskf and self._aligned):
+            return 0.0, 0.0
+        return self.ins.sample_noise_var()
 
     def counter_values(self) -> dict[str, int]:
         """Every counter by name: ``NavCounters``, and the error-state filter's (``eskf_``
@@ -662,6 +695,12 @@ class Navigator:
 
         mag_ok = False
         if self._take_mag(t_ns):
+            if self._relearn_mag_gates:
+                # A new calibration: this sample's norm and dip are the references.
+                self._relearn_mag_gates = False
+                gating.mag_norm.reference = math.sqrt(float(self._m_b @ self._m_b))
+                gating.mag_dip.reference = dip_angle_rad(self._up_b, self._m_b)
+                self._relearn_field_reference()
             mag_ok, mag_rec = gating.check_mag(t_ns, self._m_b, self._up_b)
             if mag_rec:
                 flags |= NavFlags.MAG_RECOVERED
