@@ -50,9 +50,16 @@ def cmd_replay(args: argparse.Namespace) -> int:
     from sinsd import config
     from sinsd.nav.navigator import Navigator
     from sinsd.pipeline import Pipeline
-    from sinsd.recording import PoseCsvWriter, RecordingError, read_sensor_samples
+    from sinsd.recording import PoseCsvWriter, RecordingError
 
-    cfg = config.load(args.config)
+    rec, samples = _open_recording(args.input)
+    if rec is not None and args.config is None:
+        from sinsd.record import recorded_config
+
+        cfg = recorded_config(rec)
+        print(f"replay: the configuration recorded in {args.input}", file=sys.stderr)
+    else:
+        cfg = config.load(args.config)
     if args.calibration:
         cfg = config.override(cfg, "magnetometer.calibration", args.calibration, Path.cwd())
     nav = Navigator(cfg.navigation)
@@ -66,9 +73,14 @@ def cmd_replay(args: argparse.Namespace) -> int:
     out, close = _open_out(args.out if partial is None else str(partial))
     t0 = time.perf_counter()
     sink = _ReplaySink(PoseCsvWriter(out), keep=truth is not None)
-    pipeline = Pipeline(nav, sink)
+    pipeline = Pipeline(nav, sink, imu_period_s=rec.imu_period_s if rec is not None else None)
     try:
-        pipeline.feed(read_sensor_samples(args.input))
+        if rec is not None:
+            from sinsd.record import feed
+
+            feed(pipeline, rec)
+        else:
+            pipeline.feed(samples)
     except RecordingError as exc:
         if partial is None:
             raise
@@ -81,6 +93,7 @@ def cmd_replay(args: argparse.Namespace) -> int:
             out.close()
     if partial is not None and dest is not None:
         partial.replace(dest)
+    _warn_truncated("replay", rec)
     c, pc = nav.counters, pipeline.counters
     if pc.imu_in == 0:
         raise CliError(f"{args.input}: no IMU samples (magnetometer rows only): nothing to replay")
@@ -115,6 +128,27 @@ def cmd_replay(args: argparse.Namespace) -> int:
     if truth is not None:
         print(_truth_report(sink.poses, truth), file=sys.stderr)
     return 0
+
+
+def _open_recording(path: str):
+    """(MCAP recording or None, its samples in pipeline order): MCAP by its magic,
+    otherwise a sensor CSV."""
+    from sinsd import mcapfile
+    from sinsd.recording import read_sensor_samples
+
+    if mcapfile.is_mcap(path):
+        rec = mcapfile.read(path)
+        return rec, rec.samples()
+    return None, read_sensor_samples(path)
+
+
+def _warn_truncated(command: str, rec) -> None:
+    if rec is not None and rec.truncated:
+        print(
+            f"{command}: warning: {rec.path} ends early ({rec.truncated}); everything "
+            "before its last whole chunk was read",
+            file=sys.stderr,
+        )
 
 
 def _load_truth(path: str):
@@ -163,7 +197,6 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
 
     from sinsd import config
     from sinsd.nav import magcal
-    from sinsd.recording import read_sensor_csv
 
     def same(a: Path, b: Path) -> bool:
         if a.exists() and b.exists():
@@ -220,10 +253,14 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
         except PlottingUnavailableError as exc:
             raise CliError(f"--plot: {exc}") from None
 
-    mags = [row.mag_s_uT for row in read_sensor_csv(args.input) if row.mag_s_uT is not None]
+    from sinsd.samples import MagSample
+
+    rec, samples = _open_recording(args.input)
+    mags = [s.mag_s_uT for s in samples if isinstance(s, MagSample)]
+    _warn_truncated("calibrate", rec)
     if not mags:
         raise CliError(
-            f"{args.input}: no magnetometer samples (IMU rows only); calibrate needs the "
+            f"{args.input}: no magnetometer samples (IMU only); calibrate needs the "
             "field recorded while the sensor is turned through all orientations"
         )
     raw = np.array(mags)
@@ -395,6 +432,111 @@ def cmd_echo(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_record(args: argparse.Namespace) -> int:
+    import signal
+    import threading
+
+    from sinsd import client, record
+    from sinsd.transport.session import default_prefix
+
+    if args.duration is not None and not args.duration > 0:
+        raise CliError(f"--duration must be positive, got {args.duration:g}")
+    out = Path(args.out)
+    if out.is_dir() or not out.parent.is_dir():
+        raise CliError(f"{args.out}: --out must be a file in an existing folder")
+    prefix, connect = _client_target(args)
+    prefix = prefix or default_prefix()
+
+    def fetch(name: str):
+        for ok, value in client.query(name, prefix=prefix, connect=connect, timeout_s=2.0):
+            if ok:
+                return value
+        return None
+
+    stop = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.set())
+    where = ", ".join(connect or (client.DEFAULT_ENDPOINT,))
+    print(f"record: {prefix}/* via {where} → {out} (Ctrl-C stops)", file=sys.stderr)
+
+    def progress(r: record.ZenohRecording) -> None:
+        c = r.counts
+        print(
+            f"\rrecord: imu {c['imu']}  mag {c['mag']}  pose {c['pose']}  status "
+            f"{c['status']}  gaps {sum(r.gaps.values())}",
+            end="",
+            file=sys.stderr,
+            flush=True,
+        )
+
+    result = record.record_zenoh(
+        out,
+        prefix=prefix,
+        connect=connect,
+        duration_s=args.duration,
+        stop=stop,
+        fetch=fetch,
+        compression=args.compression,
+        ros_messages=not args.no_ros_messages,
+        on_progress=progress if sys.stderr.isatty() else None,
+    )
+    c, g = result.counts, result.gaps
+    if result.config_note:
+        print(f"\nrecord: warning: {result.config_note}", file=sys.stderr)
+    print(
+        f"\nrecord: wrote {out}: {c['imu']} IMU, {c['mag']} field samples, {c['pose']} poses, "
+        f"{c['status']} status; missing by sequence: imu {g['imu']}, mag {g['mag']}, "
+        f"pose {g['pose']}; malformed {result.malformed}",
+        file=sys.stderr,
+    )
+    if c["imu"] == 0:
+        print(
+            f"record: no IMU samples arrived: is `sinsd run` running under {prefix} with "
+            "[daemon] publish_imu = true?",
+            file=sys.stderr,
+        )
+        return 1
+    return 0
+
+
+def cmd_export(args: argparse.Namespace) -> int:
+    from sinsd import mcapfile
+    from sinsd.recording import PoseCsvWriter, SensorCsvSink
+
+    if not args.csv and not args.poses:
+        raise CliError("nothing to export: give --csv and/or --poses")
+    if not mcapfile.is_mcap(args.input):
+        raise CliError(f"{args.input}: not an MCAP file (export reads sinsd recordings)")
+    rec = mcapfile.read(args.input)
+    if args.csv:
+        out, close = _open_out(args.csv)
+        try:
+            # Field samples are stamped at the middle of their measurement and read after
+            # newer IMU samples: held a second so the CSV is in time order.
+            sink = SensorCsvSink(out, hold_ns=1_000_000_000)
+            for smp in rec.samples():
+                (sink.imu if hasattr(smp, "f_s_m_s2") else sink.mag)(smp)
+            sink.close()
+        finally:
+            if close:
+                out.close()
+        print(f"export: {sink.rows} rows to {args.csv}", file=sys.stderr)
+    if args.poses:
+        out, close = _open_out(args.poses)
+        n = 0
+        try:
+            w = PoseCsvWriter(out)
+            for pose in rec.poses():
+                w.write(pose)
+                n += 1
+        finally:
+            if close:
+                out.close()
+        print(f"export: {n} poses to {args.poses}", file=sys.stderr)
+    _warn_truncated("export", rec)
+    return 0
+
+
 def cmd_status(args: argparse.Namespace) -> int:
     import json
 
@@ -528,12 +670,17 @@ def build_parser() -> argparse.ArgumentParser:
 
     r = sub.add_parser(
         "replay",
-        help="run the navigator over a sensor CSV",
+        help="run the navigator over a sensor CSV or an MCAP recording",
         description="Run the navigator offline, as fast as it can, over a "
-        "sensor CSV; one pose row per IMU sample.",
+        "sensor CSV or an MCAP recording; one pose row per IMU sample. A recording is "
+        "replayed with the configuration and calibration it was recorded with, unless "
+        "--config is given.",
     )
-    r.add_argument("input", help="sensor CSV (DESIGN §4 format)")
-    r.add_argument("--config", help="sinsd.toml (default: built-in defaults)")
+    r.add_argument("input", help="sensor CSV (DESIGN §4 format) or MCAP recording")
+    r.add_argument(
+        "--config",
+        help="sinsd.toml (default: the recording's own configuration, else built-in defaults)",
+    )
     r.add_argument("--out", help="pose CSV to write (default: standard output)")
     r.add_argument("--calibration", help="magnetometer calibration TOML (overrides the config's)")
     r.add_argument(
@@ -551,10 +698,10 @@ def build_parser() -> argparse.ArgumentParser:
         "calibrate",
         help="fit the magnetometer calibration",
         description="Fit hard and soft iron (ellipsoid fit) to the "
-        "magnetometer samples of a sensor CSV recorded while turning the "
+        "magnetometer samples of a sensor CSV or MCAP recording made while turning the "
         "sensor through all orientations.",
     )
-    c.add_argument("input", help="sensor CSV with magnetometer samples")
+    c.add_argument("input", help="sensor CSV or MCAP recording with magnetometer samples")
     c.add_argument("--out", required=True, help="calibration TOML to write")
     c.add_argument("--plot", help="also write a PNG of raw vs calibrated samples")
     c.set_defaults(func=cmd_calibrate)
@@ -650,6 +797,37 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--all", action="store_true", help="print every pose")
     e.set_defaults(func=cmd_echo)
 
+    rc = sub.add_parser(
+        "record",
+        help="record a running daemon to MCAP",
+        description="Subscribe to a running daemon's samples, poses and status and write "
+        "them to MCAP as ROS 2 messages (sensor_msgs/Imu, sensor_msgs/MagneticField, "
+        "nav_msgs/Odometry and sinsd's raw records), with its configuration and "
+        "calibration as metadata. Chunks are flushed every second: a recorder that is "
+        "killed loses at most the last one. Stops on Ctrl-C, SIGTERM or --duration.",
+    )
+    client_options(rc)
+    rc.add_argument("--out", required=True, help="MCAP file to write")
+    rc.add_argument("--duration", type=float, metavar="S", help="stop after S seconds")
+    rc.add_argument("--compression", choices=("zstd", "lz4", "none"), default="zstd")
+    rc.add_argument(
+        "--no-ros-messages",
+        action="store_true",
+        help="only sinsd's own records (no sensor_msgs/Imu, MagneticField, Odometry)",
+    )
+    rc.set_defaults(func=cmd_record)
+
+    ex = sub.add_parser(
+        "export",
+        help="write a recording's samples or poses as CSV",
+        description="Read an MCAP recording and write its samples as a sensor CSV "
+        "(DESIGN §4) and/or its recorded poses as a pose CSV.",
+    )
+    ex.add_argument("input", help="MCAP recording (sinsd record, or [record] of sinsd run)")
+    ex.add_argument("--csv", metavar="FILE", help="sensor CSV to write ('-': standard output)")
+    ex.add_argument("--poses", metavar="FILE", help="pose CSV of the recorded poses")
+    ex.set_defaults(func=cmd_export)
+
     st = sub.add_parser(
         "status",
         help="query a running daemon's health",
@@ -699,7 +877,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     except OSError as exc:
         # Files the offline commands read or write are the user's input: exit 2, no
         # traceback. The daemon's OSErrors are hardware or transport (exit 1, its own).
-        if args.command not in ("replay", "calibrate", "simulate"):
+        if args.command not in ("replay", "calibrate", "simulate", "export", "record"):
             raise
         where = f"{exc.filename}: " if exc.filename else ""
         print(f"sinsd {args.command}: error: {where}{exc.strerror or exc}", file=sys.stderr)

@@ -263,6 +263,101 @@ class DaemonConfig:
         validate(self)
 
 
+_ROS_NAME = re.compile(r"[A-Za-z_][A-Za-z0-9_]*(/[A-Za-z_][A-Za-z0-9_]*)*")
+
+
+def _ros_name(what: str, *, absolute: bool = False) -> Any:
+    """A parser for a ROS 2 name: a topic (relative, ``imu/data``), a namespace (empty or
+    ``/robot1``) or a frame id."""
+
+    def parse(value: object) -> str:
+        if not isinstance(value, str):
+            raise ValueError(f"expected a string, got {type(value).__name__}")
+        if absolute:
+            if value and not (value.startswith("/") and _ROS_NAME.fullmatch(value[1:])):
+                raise ValueError(f"{what} must be empty or /name[/name...], got {value!r}")
+        elif not _ROS_NAME.fullmatch(value):
+            raise ValueError(
+                f"{what} must be name[/name...] of letters, digits and _, not starting "
+                f"with a digit, got {value!r}"
+            )
+        return value
+
+    return parse
+
+
+@dataclass(frozen=True, slots=True)
+class RecordConfig:
+    """``[record]``: the daemon recording itself to MCAP (``sinsd.mcapfile``)."""
+
+    path: str = param(
+        "",
+        path=True,
+        doc="MCAP file to record to while the daemon runs, strftime fields expanded at "
+        "each file's start (e.g. /var/lib/sinsd/rec/%Y%m%d-%H%M%S.mcap); empty: no recording",
+    )
+    rotate_size_mb: float = param(
+        0.0, unit="MB", ge=0, doc="start a new file past this size; 0: never"
+    )
+    rotate_interval_s: float = param(
+        0.0, unit="s", ge=0, doc="start a new file after this long; 0: never"
+    )
+    flush_period_s: float = param(
+        1.0,
+        unit="s",
+        gt=0,
+        le=60.0,
+        doc="chunks are closed and written out this often: the most a crash can lose",
+    )
+    compression: str = param("zstd", choices=("zstd", "lz4", "none"), doc="chunk compression")
+    ros_messages: bool = param(
+        True,
+        doc="also record sensor_msgs/Imu, sensor_msgs/MagneticField and nav_msgs/Odometry "
+        "(for Foxglove and ROS tools; sinsd's own records are always written)",
+    )
+
+    def __post_init__(self) -> None:
+        validate(self)
+
+
+@dataclass(frozen=True, slots=True)
+class Ros2Config:
+    """``[ros2]``: ROS 2 messages over Zenoh on the keys of rmw_zenoh."""
+
+    enabled: bool = param(False, doc="publish ROS 2 messages for rmw_zenoh subscribers")
+    domain_id: int = param(0, ge=0, le=232, doc="ROS_DOMAIN_ID of the receiving nodes")
+    namespace: str = param(
+        "", parse=_ros_name("namespace", absolute=True), doc="node namespace, e.g. /robot1"
+    )
+    node_name: str = param("sinsd", parse=_ros_name("node_name"), doc="node name")
+    imu_topic: str = param(
+        "imu/data", parse=_ros_name("imu_topic"), doc="sensor_msgs/Imu topic (in the namespace)"
+    )
+    mag_topic: str = param(
+        "imu/mag", parse=_ros_name("mag_topic"), doc="sensor_msgs/MagneticField topic"
+    )
+    odom_topic: str = param("odom", parse=_ros_name("odom_topic"), doc="nav_msgs/Odometry topic")
+    world_frame_id: str = param(
+        "odom",
+        parse=_ros_name("world_frame_id"),
+        doc="frame_id of the odometry (the nav frame; ned is published as ENU, REP-103)",
+    )
+    body_frame_id: str = param(
+        "base_link",
+        parse=_ros_name("body_frame_id"),
+        doc="frame_id of the IMU and field messages and the odometry's child (FLU)",
+    )
+    attachment: str = param(
+        "current",
+        choices=("current", "labelled"),
+        doc="rmw_zenoh's per-message attachment: current (rmw_zenoh >= 0.2.4 on Jazzy, "
+        "Kilted, Rolling) or labelled (Jazzy rmw_zenoh <= 0.2.3)",
+    )
+
+    def __post_init__(self) -> None:
+        validate(self)
+
+
 _INJECT_RATES = (
     "checksum",
     "counter_jump",
@@ -487,6 +582,8 @@ class Config:
     zenoh: ZenohConfig = field(default_factory=ZenohConfig)
     daemon: DaemonConfig = field(default_factory=DaemonConfig)
     sim: SimConfig = field(default_factory=SimConfig)
+    record: RecordConfig = field(default_factory=RecordConfig)
+    ros2: Ros2Config = field(default_factory=Ros2Config)
     presets: Presets = field(default_factory=Presets)
     source: str = "<defaults>"
     """Where it came from (file path or ``<defaults>``)."""
@@ -570,6 +667,8 @@ SECTIONS: Mapping[str, tuple[_Part, ...]] = MappingProxyType(
         "zenoh": (_Part(ZenohConfig, "zenoh"),),
         "daemon": (_Part(DaemonConfig, "daemon"),),
         "sim": (_Part(SimConfig, "sim"),),
+        "record": (_Part(RecordConfig, "record"),),
+        "ros2": (_Part(Ros2Config, "ros2"),),
     }
 )
 
@@ -590,6 +689,8 @@ SECTION_DOCS: Mapping[str, str] = MappingProxyType(
         "zenoh": "The Zenoh session (read at start).",
         "daemon": "Publication, health, persistence, real time (read at start).",
         "sim": "The simulated world of `sinsd run --sim` (read at start).",
+        "record": "The daemon recording itself to MCAP (read at start).",
+        "ros2": "ROS 2 messages on rmw_zenoh's keys (read at start).",
     }
 )
 
@@ -607,7 +708,7 @@ RENAMED: Mapping[str, str] = MappingProxyType(
 )
 """Keys of sinsd 0.1 and their new names (an old key is an error that names the new one)."""
 
-RESTART_SECTIONS = ("hardware", "zenoh", "daemon", "sim")
+RESTART_SECTIONS = ("hardware", "zenoh", "daemon", "sim", "record", "ros2")
 """Sections a running daemon reads once at start; changing them needs a restart."""
 
 

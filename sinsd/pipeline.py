@@ -22,7 +22,7 @@ from sinsd.conventions import NS_PER_S
 from sinsd.nav.navigator import Navigator
 from sinsd.samples import ImuSample, MagSample, NavSolution
 
-__all__ = ["Gap", "Pipeline", "PipelineCounters", "Sink"]
+__all__ = ["Fanout", "Gap", "NullSink", "Pipeline", "PipelineCounters", "Sink"]
 
 
 class Sink(Protocol):
@@ -45,6 +45,25 @@ class NullSink:
 
     def solution(self, sol: NavSolution, s: ImuSample) -> None:
         pass
+
+
+class Fanout:
+    """One sink made of several, each given everything in the order listed."""
+
+    def __init__(self, *sinks: Sink) -> None:
+        self.sinks = sinks
+
+    def imu(self, s: ImuSample) -> None:
+        for k in self.sinks:
+            k.imu(s)
+
+    def mag(self, s: MagSample) -> None:
+        for k in self.sinks:
+            k.mag(s)
+
+    def solution(self, sol: NavSolution, s: ImuSample) -> None:
+        for k in self.sinks:
+            k.solution(sol, s)
 
 
 @dataclass(frozen=True, slots=True)

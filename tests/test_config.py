@@ -173,6 +173,8 @@ PARAMETER_CLASSES = {
     UncertaintyParams,
     config.HardwareConfig,
     config.ZenohConfig,
+    config.RecordConfig,
+    config.Ros2Config,
     config.DaemonConfig,
     config.SimConfig,
     config.Presets,

@@ -267,7 +267,9 @@ class Settings:
 class Queries:
     """The daemon's queryables: status for anyone the transport admits; config,
     calibration and reset (``@cfg``) as the access control of ``zenoh_access`` allows.
-    A set must name its exact key, and a reset needs its explicit request payload."""
+    A set must name its exact key, and a reset needs its explicit request payload. A new
+    configuration restarts the navigator (``restart``); a new calibration is handed to the
+    running one (``recalibrate``, default ``restart``)."""
 
     def __init__(
         self,
@@ -276,12 +278,14 @@ class Queries:
         status: Callable[[], Any],
         reset: Callable[[], None],
         restart: Callable[[Config], None],
+        recalibrate: Callable[[Config], None] | None = None,
     ) -> None:
         self.settings = settings
         self.keys = keys
         self._status = status
         self._reset = reset
         self._restart = restart
+        self._recalibrate = recalibrate or restart
 
     def serve(self, name: str, query: Any) -> None:
         """Answer one query (on the loop thread)."""
@@ -310,7 +314,7 @@ class Queries:
             elif name == "calibration":
                 if text:
                     self._exact_for_set(query, keys.calibration)
-                    self._restart(self.settings.set_calibration(text))
+                    self._recalibrate(self.settings.set_calibration(text))
                 reply_json(query, keys.calibration, self.settings.calibration_doc())
             else:
                 reply_error(query, f"unknown queryable {name!r}")

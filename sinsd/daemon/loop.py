@@ -36,11 +36,11 @@ from sinsd.daemon import realtime
 from sinsd.daemon.control import Queries, Settings, zenoh_access
 from sinsd.daemon.factory import HardwareFactory, SimFactory, open_sensors
 from sinsd.daemon.health import Health
-from sinsd.daemon.publish import Publisher
+from sinsd.daemon.publish import Publisher, Ros2Sink
 from sinsd.daemon.sensors import Sensors
 from sinsd.hw.bus import DataReadyTimeoutError, HardwareError
 from sinsd.nav.navigator import Navigator
-from sinsd.pipeline import Pipeline
+from sinsd.pipeline import Fanout, Pipeline
 from sinsd.transport import status as st
 from sinsd.transport.sdnotify import SdNotifier
 from sinsd.transport.session import (
@@ -98,12 +98,21 @@ class Daemon:
         # Who may change the daemon, checked before anything is opened.
         self.zenoh_settings, self.control = zenoh_access(cfg, self.keys, environ)
         self._queries = Queries(
-            self.settings, self.keys, self.status, self._reset, self._restart_navigator
+            self.settings,
+            self.keys,
+            self.status,
+            self._reset,
+            self._restart_navigator,
+            self._recalibrate,
         )
         self.sensors: Sensors | None = None
         self.transport: DaemonTransport | None = None
         self.pipeline: Pipeline | None = None
         self.publisher: Publisher | None = None
+        self.recorder: Any = None
+        """``sinsd.record.RecorderSink`` when ``[record] path`` is set."""
+        self.ros2: Ros2Sink | None = None
+        """ROS 2 messages on rmw_zenoh's keys when ``[ros2] enabled``."""
         self._fatal: BaseException | None = None
         self._stop: asyncio.Event | None = None
         self._loop: asyncio.AbstractEventLoop | None = None
@@ -161,9 +170,25 @@ class Daemon:
             mag_put=tp.mag.put if d.publish_mag else None,
             decimation=decimation,
         )
-        self.pipeline = Pipeline(
-            Navigator(cfg.navigation), self.publisher, imu_period_s=1.0 / imu_rate
-        )
+        sinks: list[Any] = [self.publisher]
+        if cfg.ros2.enabled:
+            self.ros2 = self._ros2_sink(tp.session, decimation)
+            sinks.append(self.ros2)
+        if cfg.record.path:
+            from sinsd.record import RecorderSink
+
+            self.recorder = RecorderSink(
+                cfg.record,
+                cfg,
+                prefix=self.keys.prefix,
+                imu_period_s=1.0 / imu_rate,
+                calibration_source=self.settings.calibration_source,
+                decimation=decimation,
+                noise_var=self._noise_var,
+            )
+            sinks.append(self.recorder)
+        sink = sinks[0] if len(sinks) == 1 else Fanout(*sinks)
+        self.pipeline = Pipeline(Navigator(cfg.navigation), sink, imu_period_s=1.0 / imu_rate)
         self.health = Health(
             sensors, self.pipeline, self.publisher, self.settings, self.keys.prefix, self._sched
         )
@@ -194,9 +219,40 @@ class Daemon:
         except Exception:
             log.exception("closing the sensors failed")
         finally:
+            if self.recorder is not None:
+                self.recorder.close()
+            if self.ros2 is not None:
+                self.ros2.node.close()
             if self.transport is not None:
                 self.transport.close()
                 self.transport = None
+
+    def _ros2_sink(self, session: Any, decimation: int) -> Ros2Sink:
+        from sinsd.record import ros_view
+        from sinsd.rosmsg import ImuCdr, MagneticFieldCdr, OdometryCdr
+        from sinsd.transport.ros2 import Ros2Node, Topic
+
+        r = self.cfg.ros2
+        topics = {
+            "imu": Topic(r.imu_topic, ImuCdr.TYPE),
+            "odom": Topic(r.odom_topic, OdometryCdr.TYPE),
+        }
+        if self.sensors is not None and self.sensors.mag is not None:
+            topics["mag"] = Topic(r.mag_topic, MagneticFieldCdr.TYPE)
+        node = Ros2Node(
+            session,
+            domain_id=r.domain_id,
+            namespace=r.namespace,
+            node_name=r.node_name,
+            topics=topics,
+            attachment_style=r.attachment,
+        )
+        log.info("ROS 2 (rmw_zenoh, domain %d): %s", r.domain_id, ", ".join(node.keys.values()))
+        return Ros2Sink(node, ros_view(self.cfg), decimation=decimation, noise_var=self._noise_var)
+
+    def _noise_var(self) -> tuple[float, float]:
+        nav = self.pipeline.nav if self.pipeline is not None else None
+        return (0.0, 0.0) if nav is None else nav.sample_noise_var()
 
     # -- the loop --
 
@@ -392,7 +448,13 @@ class Daemon:
             self.publisher.wall_offset_ns = time.time_ns() - now
             self._status = self.status(advance=True)
             assert self.transport is not None
-            self.transport.status.put(self._status.to_json())
+            doc = self._status.to_json()
+            self.transport.status.put(doc)
+            if self.ros2 is not None:
+                self.ros2.wall_offset_ns = self.publisher.wall_offset_ns
+            if self.recorder is not None:
+                self.recorder.wall_offset_ns = self.publisher.wall_offset_ns
+                self.recorder.status(now, doc)
             nav = self.pipeline.nav
             assert nav is not None
             if nav.aligned and not self._ready_sent:
@@ -439,9 +501,29 @@ class Daemon:
         self.pipeline.nav.reset()
         log.info("reset requested over zenoh: redoing the initial alignment")
 
+    def _recalibrate(self, cfg: Any) -> None:
+        """A calibration set over Zenoh: the running navigator takes it and keeps its
+        alignment; the recording and the ROS field messages use it from here on."""
+        assert self.pipeline is not None and self.pipeline.nav is not None
+        p = cfg.navigation
+        self.pipeline.nav.set_calibration(p.mag_hard_iron_uT, p.mag_soft_iron)
+        self._calibration_changed(cfg)
+        log.info(
+            "new magnetometer calibration applied (%s); alignment kept, field reference re-learnt",
+            self.settings.calibration_source,
+        )
+
+    def _calibration_changed(self, cfg: Any) -> None:
+        if self.recorder is not None:
+            self.recorder.set_calibration(cfg, self.settings.calibration_source)
+        if self.ros2 is not None:
+            p = cfg.navigation
+            self.ros2.view.set_calibration(p.mag_hard_iron_uT, p.mag_soft_iron)
+
     def _restart_navigator(self, cfg: Any) -> None:
         assert self.pipeline is not None
         self.pipeline.nav = Navigator(cfg.navigation)
+        self._calibration_changed(cfg)
         log.info(
             "navigator restarted with new parameters (calibration: %s)",
             self.settings.calibration_source,

@@ -12,11 +12,13 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any, Final
 
-from sinsd.samples import ImuSample, MagSample, NavSolution
+from sinsd.rosmsg import RosView
+from sinsd.samples import ImuSample, MagSample, NavFlags, NavSolution
 from sinsd.transport import wire
+from sinsd.transport.ros2 import Ros2Node
 from sinsd.transport.status import Latency
 
-__all__ = ["LATENCY_RING", "PublishCounters", "Publisher"]
+__all__ = ["LATENCY_RING", "PublishCounters", "Publisher", "Ros2Sink"]
 
 LATENCY_RING: Final = 8192
 """Latency samples kept between two status reports (4 s at 2 kHz)."""
@@ -118,3 +120,50 @@ class Publisher:
             max=vals[-1] / 1e3,
             n=n,
         )
+
+
+class Ros2Sink:
+    """A :class:`sinsd.pipeline.Sink` publishing ``sensor_msgs/Imu`` and
+    ``nav_msgs/Odometry`` with every published pose (one in ``decimation`` IMU steps) and
+    ``sensor_msgs/MagneticField`` with every field sample, on rmw_zenoh's keys.
+
+    ``noise_var`` gives the navigator's per-sample noise for the IMU message's
+    covariances; ``wall_offset_ns`` (CLOCK_REALTIME − CLOCK_MONOTONIC) is refreshed by the
+    status task, as the publisher's.
+    """
+
+    def __init__(
+        self,
+        node: Ros2Node,
+        view: RosView,
+        *,
+        decimation: int = 1,
+        noise_var: Callable[[], tuple[float, float]] = lambda: (0.0, 0.0),
+    ) -> None:
+        self.node = node
+        self.view = view
+        self.wall_offset_ns = time.time_ns() - time.monotonic_ns()
+        self._decimation = max(1, decimation)
+        self._countdown = 0
+        self._noise_var = noise_var
+
+    def imu(self, s: ImuSample) -> None:
+        pass  # goes out with its solution, which gives the orientation
+
+    def mag(self, s: MagSample) -> None:
+        wall_ns = s.t_ns + self.wall_offset_ns
+        self.node.put("mag", self.view.magnetic_field(wall_ns, s.mag_s_uT), wall_ns)
+
+    def solution(self, sol: NavSolution, s: ImuSample) -> None:
+        if self._countdown:
+            self._countdown -= 1
+            return
+        self._countdown = self._decimation - 1
+        wall_ns = s.t_ns + self.wall_offset_ns
+        view, put = self.view, self.node.put
+        q, var, w = sol.q_nb, sol.att_var_rad2, sol.omega_b_rad_s
+        aligned = bool(sol.flags & NavFlags.ALIGNED)
+        noise = self._noise_var()
+        put("imu", view.imu(wall_ns, q, var, aligned, w, s.f_s_m_s2, noise), wall_ns)
+        odom = view.odometry(wall_ns, q, sol.p_n_m, sol.v_n_m_s, w, var, sol.p_var_m2)
+        put("odom", odom, wall_ns)
