@@ -193,6 +193,18 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
     import contextlib
     import os
 
+    if args.live:
+        if args.input:
+            raise CliError("give a recording or --live, not both")
+        return _calibrate_live(args)
+    if not args.input:
+        raise CliError("give a recording (sensor CSV or MCAP) or --live")
+    if not args.out:
+        raise CliError("--out is required: the calibration TOML to write")
+    for flag in ("yes", "force", "no_send", "duration"):
+        if getattr(args, flag) not in (None, False):
+            raise CliError(f"--{flag.replace('_', '-')} goes with --live")
+
     import numpy as np
 
     from sinsd import config
@@ -268,9 +280,21 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
         cal = magcal.fit_ellipsoid(raw)
     except magcal.MagCalError as exc:
         raise CliError(f"calibration refused: {exc}") from None
+    report = _calibration_report(cal, raw)
+    print(report, end="")
+    write(out, args.out, lambda p: config.write_magcal(p, cal, note=f"fitted from {args.input}"))
+    if plot is not None:
+        write(plot, args.plot, lambda p: plot_magcal(raw, cal, p))
+    return 0
+
+
+def _calibration_report(cal, raw) -> str:
+    """The quality report of a fitted calibration over its raw samples (µT)."""
+    from sinsd.nav import magcal
+
     before = magcal.magnitude_spread(raw)
     after = magcal.magnitude_spread(cal.apply(raw))
-    report = (
+    return (
         f"samples            {cal.samples}\n"
         f"hard iron (µT)     [{', '.join(f'{v:.3f}' for v in cal.hard_iron_uT)}]\n"
         f"soft iron          "
@@ -285,10 +309,83 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
         f"|m| std raw → cal  {before.std_uT:.3f} → {after.std_uT:.3f} µT "
         f"({before.std_pct:.2f} % → {after.std_pct:.2f} %)\n"
     )
-    print(report, end="")
-    write(out, args.out, lambda p: config.write_magcal(p, cal, note=f"fitted from {args.input}"))
-    if plot is not None:
-        write(plot, args.plot, lambda p: plot_magcal(raw, cal, p))
+
+
+def _calibrate_live(args: argparse.Namespace) -> int:
+    import json
+
+    from sinsd import client, config, livecal
+    from sinsd.nav import magcal
+    from sinsd.transport.session import default_prefix
+
+    if args.duration is not None and not args.duration > 0:
+        raise CliError(f"--duration must be positive, got {args.duration:g}")
+    if args.plot:
+        raise CliError("--plot needs a recording; with --live, record and calibrate from it")
+    prefix, connect = _client_target(args)
+    prefix = prefix or default_prefix()
+    where = ", ".join(connect or (client.DEFAULT_ENDPOINT,))
+    title = f"calibrate --live {prefix} via {where}"
+    with client.subscribe_mag(prefix, connect) as sub:
+
+        def get(timeout_s: float):
+            m = sub.get(timeout_s)
+            return None if m is None else m.mag_s_uT
+
+        live = livecal.collect(
+            get, duration_s=args.duration, out=sys.stderr, title=title,
+            tty=sys.stderr.isatty(),
+        )  # fmt: skip
+    raw = live.raw
+    if len(raw) == 0:
+        raise CliError(
+            f"no magnetometer samples from {prefix} via {where}: is `sinsd run` running "
+            "there with [daemon] publish_mag = true?"
+        )
+    try:
+        cal = magcal.fit_ellipsoid(raw)
+    except magcal.MagCalError as exc:
+        if not (args.force and exc.calibration is not None):
+            if exc.calibration is None:
+                raise CliError(f"calibration refused: {exc} (nothing was fitted)") from None
+            print(_calibration_report(exc.calibration, raw), end="")
+            raise CliError(f"calibration refused: {exc} (--force sends it anyway)") from None
+        cal = exc.calibration
+        print(f"calibrate: warning: --force: {exc}", file=sys.stderr)
+    print(_calibration_report(cal, raw), end="")
+    if args.out:
+        config.write_magcal(args.out, cal, note=f"fitted live from {prefix}")
+        print(f"wrote {args.out}", file=sys.stderr)
+    if args.no_send:
+        return 0
+    if not args.yes:
+        if not sys.stdin.isatty():
+            print("calibrate: not sent to the daemon (--yes sends without asking)", file=sys.stderr)
+            return 0
+        if input(f"send this calibration to {prefix}? [y/N] ").strip().lower() not in ("y", "yes"):
+            print("calibrate: not sent", file=sys.stderr)
+            return 0
+    doc = {
+        "hard_iron_uT": [float(v) for v in cal.hard_iron_uT],
+        "soft_iron": [[float(v) for v in row] for row in cal.soft_iron],
+    }
+    socket_path = None
+    if args.config:  # the daemon's own control socket, where its file names one
+        socket_path = config.load(args.config).zenoh.control_socket or None
+    replies = client.query(
+        "calibration", json.dumps(doc), prefix=prefix, connect=connect,
+        control_socket=socket_path,
+    )  # fmt: skip
+    if not replies:
+        raise CliError(
+            f"no daemon answered on {prefix}/@cfg/calibration (its control socket must be "
+            "reachable from here: run this on the robot, as the daemon's user)"
+        )
+    ok, value = replies[0]
+    if not ok:
+        raise CliError(f"the daemon refused the calibration: {value}")
+    source = value.get("source", "?") if isinstance(value, dict) else value
+    print(f"calibrate: the daemon took the calibration ({source})", file=sys.stderr)
     return 0
 
 
@@ -668,6 +765,18 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--version", action="version", version=f"sinsd {__version__}")
     sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
+    def client_options(sp: argparse.ArgumentParser) -> None:
+        sp.add_argument("--prefix", help="key prefix of the daemon (default sinsd/<hostname>)")
+        sp.add_argument(
+            "--connect",
+            action="append",
+            metavar="ENDPOINT",
+            help="zenoh endpoint to connect to (default tcp/127.0.0.1:7447; repeatable)",
+        )
+        sp.add_argument(
+            "--config", help="take the prefix and endpoints from the daemon's sinsd.toml"
+        )
+
     r = sub.add_parser(
         "replay",
         help="run the navigator over a sensor CSV or an MCAP recording",
@@ -701,9 +810,24 @@ def build_parser() -> argparse.ArgumentParser:
         "magnetometer samples of a sensor CSV or MCAP recording made while turning the "
         "sensor through all orientations.",
     )
-    c.add_argument("input", help="sensor CSV or MCAP recording with magnetometer samples")
-    c.add_argument("--out", required=True, help="calibration TOML to write")
+    c.add_argument(
+        "input", nargs="?", help="sensor CSV or MCAP recording with magnetometer samples"
+    )
+    c.add_argument("--out", help="calibration TOML to write (required with a recording)")
     c.add_argument("--plot", help="also write a PNG of raw vs calibrated samples")
+    c.add_argument(
+        "--live",
+        action="store_true",
+        help="collect from a running daemon's field stream while the robot is turned, "
+        "with a live coverage map; then fit and send the calibration to the daemon",
+    )
+    c.add_argument("--duration", type=float, metavar="S", help="--live: collect S seconds")
+    c.add_argument("--yes", action="store_true", help="--live: send without asking")
+    c.add_argument(
+        "--force", action="store_true", help="--live: send a fit outside the quality bounds"
+    )
+    c.add_argument("--no-send", action="store_true", help="--live: fit and report only (and --out)")
+    client_options(c)
     c.set_defaults(func=cmd_calibrate)
 
     sim = sub.add_parser(
@@ -770,18 +894,6 @@ def build_parser() -> argparse.ArgumentParser:
         "inject; see systemd/sinsd.toml for every name)",
     )
     run.set_defaults(func=cmd_run)
-
-    def client_options(sp: argparse.ArgumentParser) -> None:
-        sp.add_argument("--prefix", help="key prefix of the daemon (default sinsd/<hostname>)")
-        sp.add_argument(
-            "--connect",
-            action="append",
-            metavar="ENDPOINT",
-            help="zenoh endpoint to connect to (default tcp/127.0.0.1:7447; repeatable)",
-        )
-        sp.add_argument(
-            "--config", help="take the prefix and endpoints from the daemon's sinsd.toml"
-        )
 
     e = sub.add_parser(
         "echo",

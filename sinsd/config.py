@@ -507,6 +507,12 @@ class SimConfig:
     )
     seed: int = param(0, doc="scenario and sensor-error seed")
     mag_drdy_line: bool = param(False, doc="simulate a wired RM3100 DRDY pin")
+    ideal_calibration: bool = param(
+        True,
+        doc="with no calibration configured or set, use the simulated magnetometer's "
+        "exact one; false: start uncalibrated, as a new robot does (to try `sinsd "
+        "calibrate --live`)",
+    )
     imu_dead: str = param(
         "", choices=("", "zeros", "ones"), doc="fault: ADIS16470 MISO stuck at zeros or ones"
     )

@@ -134,7 +134,8 @@ class Daemon:
         cfg = self.cfg
         if self.sim:
             factory: Any = SimFactory(cfg.sim, realtime=True)
-            self.settings.use_ideal_calibration(factory.ideal_calibration)
+            if cfg.sim.ideal_calibration:
+                self.settings.use_ideal_calibration(factory.ideal_calibration)
         else:
             factory = HardwareFactory(cfg.hardware)
         self.sensors = sensors = open_sensors(factory, cfg.hardware)
@@ -425,7 +426,12 @@ class Daemon:
             return
         if m is not None:
             assert self.pipeline is not None
-            self.pipeline.mag(m)
+            try:
+                self.pipeline.mag(m)
+            except Exception as exc:  # a bug must end the service, not stop the field silently
+                self._fail(RuntimeError(f"navigator or publication failed: {exc!r}"))
+                log.exception("field sample handling failed")
+                return
         self._schedule_mag_poll()
 
     def _schedule_mag_poll(self) -> None:
