@@ -634,6 +634,87 @@ def cmd_export(args: argparse.Namespace) -> int:
     return 0
 
 
+def _track_from_mcap(path: str):
+    """A recording's poses with the measured specific force in the nav frame at each."""
+    import numpy as np
+
+    from sinsd import mcapfile
+    from sinsd.config import ConfigError
+    from sinsd.plotting import Track
+    from sinsd.record import recorded_config
+    from sinsd.samples import ImuSample
+
+    rec = mcapfile.read(path)
+    try:
+        C_bs = np.asarray(recorded_config(rec).navigation.C_bs_imu, dtype=float)
+    except ConfigError:
+        C_bs = np.eye(3)
+        print("plot: no recorded configuration: IMU mounting taken as identity", file=sys.stderr)
+    f_by_t = {s.t_ns: s.f_s_m_s2 for s in rec.samples() if isinstance(s, ImuSample)}
+    poses = list(rec.poses())
+    _warn_truncated("plot", rec)
+    if len(poses) < 2:
+        raise CliError(f"{path}: {len(poses)} poses recorded; a plot needs at least 2")
+    t_ns = np.array([p.t_ns for p in poses])
+    q = np.array([p.q_nb for p in poses])
+    f_s = np.array([f_by_t.get(p.t_ns, (np.nan,) * 3) for p in poses])
+    from sinsd.plotting import dcm
+
+    f_n = np.einsum("nij,nj->ni", dcm(q), f_s @ C_bs.T)
+    return Track(
+        t_s=t_ns / 1e9,
+        q_nb=q,
+        p_n_m=np.array([p.p_n_m for p in poses]),
+        v_n_m_s=np.array([p.v_n_m_s for p in poses]),
+        flags=np.array([p.flags for p in poses]),
+        f_n_m_s2=f_n if np.isfinite(f_n).all() else None,
+        source=Path(path).name,
+    )
+
+
+def cmd_plot(args: argparse.Namespace) -> int:
+    import numpy as np
+
+    from sinsd import mcapfile
+    from sinsd.plotting import (
+        PlottingUnavailableError,
+        Track,
+        plot_attitude,
+        plot_motion,
+        plot_track,
+        require_matplotlib,
+    )
+    from sinsd.recording import read_pose_csv
+    from sinsd.samples import NavFlags
+
+    try:
+        require_matplotlib()
+    except PlottingUnavailableError as exc:
+        raise CliError(str(exc)) from None
+    if mcapfile.is_mcap(args.input):
+        track = _track_from_mcap(args.input)
+    else:
+        table = read_pose_csv(args.input)
+        if len(table.t_s) < 2:
+            raise CliError(f"{args.input}: {len(table.t_s)} poses; a plot needs at least 2")
+        flags = table.extra.get("flags", np.zeros(len(table.t_s)))
+        track = Track(table.t_s, table.q_nb, table.p_n_m, table.v_n_m_s, flags,
+                      source=Path(args.input).name)  # fmt: skip
+    prefix = args.out or str(Path(args.input).with_suffix(""))
+    if Path(prefix).is_dir():
+        prefix = str(Path(prefix) / Path(args.input).stem)
+    if not Path(prefix).parent.is_dir():
+        raise CliError(f"{prefix}: --out must be in an existing folder")
+    for name, draw in (
+        ("attitude", plot_attitude),
+        ("track", plot_track),
+        ("motion", lambda t, p: plot_motion(t, p, int(NavFlags.AT_REST))),
+    ):
+        out = draw(track, f"{prefix}-{name}.png")
+        print(f"wrote {out}", file=sys.stderr)
+    return 0
+
+
 def cmd_status(args: argparse.Namespace) -> int:
     import json
 
@@ -940,6 +1021,23 @@ def build_parser() -> argparse.ArgumentParser:
     ex.add_argument("--poses", metavar="FILE", help="pose CSV of the recorded poses")
     ex.set_defaults(func=cmd_export)
 
+    pl = sub.add_parser(
+        "plot",
+        help="draw a run's attitude, track and motion",
+        description="Draw a recording (MCAP) or a pose CSV as the article's figures: "
+        "attitude as quaternion and DCM over time, the track in 2-D and 3-D, and the "
+        "acceleration and velocity before and after the rules (before needs the raw "
+        "samples of a recording). Needs matplotlib (pip install 'sinsd[plot]').",
+    )
+    pl.add_argument("input", help="MCAP recording or pose CSV (sinsd replay --out)")
+    pl.add_argument(
+        "--out",
+        metavar="PREFIX",
+        help="write PREFIX-attitude.png, -track.png, -motion.png (a folder: its "
+        "<input name>-...; default: beside the input)",
+    )
+    pl.set_defaults(func=cmd_plot)
+
     st = sub.add_parser(
         "status",
         help="query a running daemon's health",
@@ -989,7 +1087,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     except OSError as exc:
         # Files the offline commands read or write are the user's input: exit 2, no
         # traceback. The daemon's OSErrors are hardware or transport (exit 1, its own).
-        if args.command not in ("replay", "calibrate", "simulate", "export", "record"):
+        if args.command not in ("replay", "calibrate", "simulate", "export", "record", "plot"):
             raise
         where = f"{exc.filename}: " if exc.filename else ""
         print(f"sinsd {args.command}: error: {where}{exc.strerror or exc}", file=sys.stderr)

@@ -1,4 +1,4 @@
-"""Figures for humans: the magnetometer calibration plot.
+"""Figures for humans: the magnetometer calibration, and a run's attitude, track and motion.
 
 matplotlib is an optional dependency (``sinsd[plot]``) and is imported only
 inside the functions, with the Agg canvas, so nothing here touches a display
@@ -8,13 +8,24 @@ this module.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from sinsd.nav.magcal import MagCalibration, magnitude_spread
 
-__all__ = ["PlottingUnavailableError", "plot_magcal", "require_matplotlib"]
+__all__ = [
+    "PlottingUnavailableError",
+    "Track",
+    "dcm",
+    "motion_before_rules",
+    "plot_attitude",
+    "plot_magcal",
+    "plot_motion",
+    "plot_track",
+    "require_matplotlib",
+]
 
 _MAX_POINTS = 20_000  # points drawn per cloud; more only slows rendering
 
@@ -133,4 +144,156 @@ def plot_magcal(raw_uT: np.ndarray, cal: MagCalibration, path: str | Path) -> Pa
     )
     out = Path(path)
     fig.savefig(out, dpi=110, format="png")
+    return out
+
+
+# --- a run: attitude, track, motion (the article's Fig. 8-11, 14, 15) -------------------------
+
+
+@dataclass(frozen=True)
+class Track:
+    """A run's solutions as arrays, nav frame: t_s (N,), q_nb (N, 4), p_n_m, v_n_m_s
+    (N, 3), flags (N,) (0 where unknown); ``f_n_m_s2`` (N, 3) is the measured specific
+    force turned into the nav frame, present when the raw samples are (an MCAP
+    recording), for the motion before the rules."""
+
+    t_s: np.ndarray
+    q_nb: np.ndarray
+    p_n_m: np.ndarray
+    v_n_m_s: np.ndarray
+    flags: np.ndarray
+    f_n_m_s2: np.ndarray | None = None
+    source: str = ""
+
+    def __post_init__(self) -> None:
+        n = len(self.t_s)
+        if n < 2:
+            raise ValueError(f"{self.source}: {n} poses; a plot needs at least 2")
+
+
+def dcm(q: np.ndarray) -> np.ndarray:
+    """(N, 3, 3) C_nb of scalar-first unit quaternions (N, 4)."""
+    w, x, y, z = q[:, 0], q[:, 1], q[:, 2], q[:, 3]
+    return np.stack(
+        [
+            np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], -1),
+            np.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], -1),
+            np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1),
+        ],
+        axis=1,
+    )
+
+
+def _figure(size: tuple[float, float]):
+    require_matplotlib()
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=size, layout="constrained")
+    FigureCanvasAgg(fig)
+    return fig
+
+
+def _rests(ax, t: np.ndarray, track: Track, rest_bit: int) -> None:
+    """Shade the intervals the navigator took for rests (``t``: the plot's time axis)."""
+    rest = (track.flags.astype(np.int64) & rest_bit) > 0
+    if not rest.any():
+        return
+    edges = np.flatnonzero(np.diff(np.concatenate([[0], rest.astype(int), [0]])))
+    for a, b in zip(edges[::2], edges[1::2], strict=True):
+        ax.axvspan(t[a], t[b - 1], color="tab:green", alpha=0.12, lw=0)
+
+
+def plot_attitude(track: Track, path: str | Path) -> Path:
+    """Attitude over time as the quaternion q_nb and as the DCM C_nb (Fig. 14)."""
+    fig = _figure((12.0, 8.0))
+    grid = fig.add_gridspec(3, 4)
+    ax = fig.add_subplot(grid[:, 0:2])
+    t = track.t_s - track.t_s[0]
+    for i, name in enumerate("wxyz"):
+        ax.plot(t, track.q_nb[:, i], lw=1, label=f"q{name}")
+    ax.set(xlabel="t (s)", ylabel="q_nb", title=f"attitude quaternion ({track.source})")
+    ax.legend(loc="upper right")
+    ax.grid(alpha=0.3)
+    C = dcm(track.q_nb)
+    sub = grid[:, 2:].subgridspec(3, 3)
+    for i in range(3):
+        for j in range(3):
+            a = fig.add_subplot(sub[i, j])
+            a.plot(t, C[:, i, j], lw=0.8, color="tab:purple")
+            a.set_ylim(-1.05, 1.05)
+            a.set_title(f"C[{i + 1},{j + 1}]", fontsize=8)
+            a.tick_params(labelsize=7)
+            if i == 2:
+                a.set_xlabel("t (s)", fontsize=8)
+    return _save(fig, path)
+
+
+def plot_track(track: Track, path: str | Path) -> Path:
+    """The track in 2-D (the nav frame's first two axes) and in 3-D (Fig. 15)."""
+    fig = _figure((12.0, 6.0))
+    p = track.p_n_m
+    ax = fig.add_subplot(1, 2, 1)
+    ax.plot(p[:, 0], p[:, 1], lw=1)
+    ax.plot(p[0, 0], p[0, 1], "o", color="tab:green", label="start")
+    ax.plot(p[-1, 0], p[-1, 1], "s", color="tab:red", label="end")
+    ax.set(xlabel="x (m)", ylabel="y (m)", title=f"track ({track.source})", aspect="equal")
+    ax.legend()
+    ax.grid(alpha=0.3)
+    ax3 = fig.add_subplot(1, 2, 2, projection="3d")
+    ax3.plot(p[:, 0], p[:, 1], p[:, 2], lw=1)
+    ax3.set(xlabel="x (m)", ylabel="y (m)", zlabel="z (m)")
+    return _save(fig, path)
+
+
+def motion_before_rules(
+    track: Track, rest_bit: int
+) -> tuple[np.ndarray, np.ndarray] | tuple[None, None]:
+    """Acceleration (N, 3) and velocity (N, 3) along the nav axes from the measured
+    specific force alone: gravity (its median over the rests, else over the first 5 %)
+    removed, integrated by trapezoids from zero, no rest or rule applied. (None, None)
+    without the specific force."""
+    f = track.f_n_m_s2
+    if f is None:
+        return None, None
+    rest = (track.flags.astype(np.int64) & rest_bit) > 0
+    g_n = np.median(f[rest] if rest.sum() > 10 else f[: max(10, len(f) // 20)], axis=0)
+    a = f - g_n
+    dt = np.diff(track.t_s)[:, None]
+    v = np.concatenate([np.zeros((1, 3)), np.cumsum(0.5 * (a[1:] + a[:-1]) * dt, axis=0)])
+    return a, v
+
+
+def plot_motion(track: Track, path: str | Path, rest_bit: int) -> Path:
+    """Acceleration and velocity along the nav axes, before and after the rules (Fig.
+    8-11): before is the measured specific force less gravity, integrated (trapezoids)
+    without any rest; after is the navigator's velocity and its derivative. Rests shaded.
+    Without raw samples (a pose CSV) only the after curves are drawn."""
+    fig = _figure((12.0, 8.0))
+    t = track.t_s - track.t_s[0]
+    after_v = track.v_n_m_s
+    after_a = np.gradient(after_v, t, axis=0)
+    before_a, before_v = motion_before_rules(track, rest_bit)
+    axes = fig.subplots(2, 3, sharex=True)
+    for k in range(3):
+        for row, (after, before, unit) in enumerate(
+            ((after_a, before_a, "m/s²"), (after_v, before_v, "m/s"))
+        ):
+            ax = axes[row, k]
+            _rests(ax, t, track, rest_bit)
+            if before is not None:
+                ax.plot(t, before[:, k], lw=0.8, color="tab:gray", label="before the rules")
+            ax.plot(t, after[:, k], lw=1, color="tab:blue", label="after")
+            what = "acceleration" if row == 0 else "velocity"
+            ax.set_title(f"{what} {'xyz'[k]} ({unit})", fontsize=9)
+            ax.grid(alpha=0.3)
+            if row == 1:
+                ax.set_xlabel("t (s)")
+    axes[0, 0].legend(fontsize=8)
+    return _save(fig, path)
+
+
+def _save(fig, path: str | Path) -> Path:
+    out = Path(path)
+    fig.savefig(out, dpi=110)
     return out
