@@ -771,6 +771,10 @@ def cmd_status(args: argparse.Namespace) -> int:
         f"  flags      {_flag_names(st.flags)}",
         f"  calibration {st.calibration.source}",
     ]
+    rec = st.recording
+    if rec is not None:
+        state = f"stopped: {rec.failed}" if rec.failed else f"{rec.bytes / 1e6:.1f} MB"
+        lines.append(f"  recording  {rec.file} ({state}; file {rec.files})")
     print("\n".join(lines))
     return 0
 

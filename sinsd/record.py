@@ -305,6 +305,12 @@ class RecorderSink:
         except (OSError, ValueError) as exc:
             self._fail(exc)
 
+    @property
+    def size_bytes(self) -> int:
+        """Size of the file being written (0 once stopped)."""
+        w = self._writer
+        return w.size_bytes if w is not None else 0
+
     def set_calibration(self, cfg: Config, source: str) -> None:
         """A calibration set while recording: the field messages use it from here on."""
         self._cfg = cfg

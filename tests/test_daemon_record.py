@@ -46,6 +46,7 @@ def run(tmp_path_factory):
             assert first is not None, "no pose within 20 s of starting the daemon"
             got.append(first)
             recorder = subprocess.Popen(record_cmd, stderr=subprocess.PIPE, text=True)
+            health = client.query_status(prefix, connect)
             while (p := sub.get(timeout=3.0)) is not None:
                 got.append(p)
         _, record_err = recorder.communicate(timeout=30)
@@ -59,6 +60,7 @@ def run(tmp_path_factory):
         "outside": outside,
         "poses": got,
         "record": (recorder.returncode, record_err),
+        "health": health,
     }
 
 
@@ -117,3 +119,10 @@ def test_sinsd_record_records_a_running_daemon(run, tmp_path):
     assert topics["/sinsd/mag_raw"] > 2.5 * 100
     assert topics.get("/sinsd/status", 0) >= 2
     assert main(["replay", str(run["outside"]), "--out", str(tmp_path / "p.csv")]) == 0
+
+
+def test_status_says_where_the_daemon_records(run):
+    rec = run["health"].recording
+    assert rec is not None
+    assert (rec.file, rec.files, rec.failed) == (str(run["own"]), 1, "")
+    assert rec.bytes > 0

@@ -27,7 +27,7 @@ from sinsd.samples import ImuSample, MagSample
 DATA = Path(__file__).resolve().parent / "data"
 SENSORS = DATA / "golden_sensors.csv"
 CONFIG = DATA / "golden.toml"
-PERIOD_S = 0.005  # golden_sensors.csv is 200 Hz
+PERIOD_S = 0.01  # golden_sensors.csv is 100 Hz
 
 
 class Collect:
@@ -342,7 +342,9 @@ def test_a_recording_without_configuration_needs_config(tmp_path, capsys) -> Non
 def test_the_recorded_configuration_is_portable(recorded) -> None:
     """No calibration path of the robot: the values travel in sinsd.calibration."""
     rec = mcapfile.read(recorded[0])
-    assert "calibration =" not in rec.config_toml
+    import tomllib
+
+    assert "calibration" not in tomllib.loads(rec.config_toml).get("magnetometer", {})
     cal = json.loads(rec.metadata["sinsd.calibration"]["json"])
     assert len(cal["soft_iron"]) == 3
 
@@ -390,3 +392,15 @@ def test_a_calibration_set_while_recording_replays_where_the_daemon_took_it(tmp_
         s for s in rec.samples()
     )
     assert [_pose_fields(s) for s in plain.solutions] != [_pose_fields(s) for s in got.solutions]
+
+
+def test_rotation_by_time_counts_sample_time(tmp_path):
+    """A new file every 5 s of samples, whatever the wall clock did meanwhile."""
+    _, sink = _record(tmp_path / "t.mcap", rotate_interval_s=5.0)
+    spans = []
+    for p in sink.files:
+        t = [s.t_ns for s in mcapfile.read(p).samples() if isinstance(s, ImuSample)]
+        spans.append((t[-1] - t[0]) / 1e9)
+    n_imu = sum(1 for r in read_sensor_csv(SENSORS) if r.omega_s_rad_s is not None)
+    assert len(spans) == int(n_imu * PERIOD_S // 5.0) + 1
+    assert all(4.9 < s < 5.1 for s in spans[:-1])

@@ -44,6 +44,8 @@ class Health:
         self.sched = sched
         self._t_start_ns = time.monotonic_ns()
         self._prev: dict[str, Any] = {}
+        self.recorder: Any = None
+        """The daemon's ``sinsd.record.RecorderSink``, if it records itself."""
         self._history: deque[dict[str, Any]] = deque(maxlen=64)
         """Snapshots at each report, for the sliding windows (10 s at periods ≥ 0.16 s)."""
 
@@ -204,6 +206,17 @@ class Health:
         params = nav.params
         flags = int(nav.solution.flags)
         reasons = self._reasons(w1, w10, flags)
+        recording = None
+        rec = self.recorder
+        if rec is not None:
+            recording = st.Recording(
+                file=str(rec.files[-1]) if rec.files else "",
+                files=len(rec.files),
+                bytes=rec.size_bytes,
+                failed=rec.failed,
+            )
+            if rec.failed:
+                reasons.append(f"recording stopped: {rec.failed}")
         if pc.imu_in == 0:
             state = "starting"
         elif not nav.aligned:
@@ -277,6 +290,7 @@ class Health:
                 hard_iron_uT=[float(x) for x in params.mag_hard_iron_uT],
                 soft_iron=[[float(x) for x in row] for row in params.mag_soft_iron],
             ),
+            recording=recording,
             sched=dataclasses.replace(self.sched),
             threads=threads,
         )

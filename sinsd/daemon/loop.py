@@ -193,6 +193,7 @@ class Daemon:
         self.health = Health(
             sensors, self.pipeline, self.publisher, self.settings, self.keys.prefix, self._sched
         )
+        self.health.recorder = self.recorder
         mag = sensors.mag
         log.info(
             "%s: ADIS16470 at %g Hz, %s; poses at %g Hz under %s; zenoh %s, listen %s, "

@@ -142,6 +142,20 @@ class Calibration:
 
 
 @dataclass(slots=True)
+class Recording:
+    """The daemon's own recording (``[record]``)."""
+
+    file: str = ""
+    """The file being written."""
+    files: int = 0
+    """Files written since the start (rotation)."""
+    bytes: int = 0
+    """Size of the current file."""
+    failed: str = ""
+    """Why the recording stopped, or empty while it runs."""
+
+
+@dataclass(slots=True)
 class Sched:
     policy: str = "other"
     priority: int = 0
@@ -184,6 +198,8 @@ class Status:
     """Wake-up on the edge to publication."""
     published: Published = field(default_factory=Published)
     calibration: Calibration = field(default_factory=Calibration)
+    recording: Recording | None = None
+    """None when ``[record] path`` is not set."""
     sched: Sched = field(default_factory=Sched)
     threads: dict[str, int] = field(default_factory=dict)
     """Native thread ids by role (for ``top -H``)."""
