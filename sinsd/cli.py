@@ -365,10 +365,7 @@ def _calibrate_live(args: argparse.Namespace) -> int:
         if input(f"send this calibration to {prefix}? [y/N] ").strip().lower() not in ("y", "yes"):
             print("calibrate: not sent", file=sys.stderr)
             return 0
-    doc = {
-        "hard_iron_uT": [float(v) for v in cal.hard_iron_uT],
-        "soft_iron": [[float(v) for v in row] for row in cal.soft_iron],
-    }
+    doc = config.calibration_document(cal.hard_iron_uT, cal.soft_iron)
     socket_path = None
     if args.config:  # the daemon's own control socket, where its file names one
         socket_path = config.load(args.config).zenoh.control_socket or None

@@ -892,6 +892,16 @@ def with_calibration(cfg: Config, hard_iron_uT: Any, soft_iron: Any) -> Config:
     return dataclasses.replace(cfg, navigation=nav)
 
 
+def calibration_document(hard_iron_uT: Any, soft_iron: Any, **extra: Any) -> dict[str, Any]:
+    """A calibration as JSON-ready lists (``hard_iron_uT``, ``soft_iron``), ``extra``
+    keys first: what the calibration queryable takes and answers, and recordings keep."""
+    return {
+        **extra,
+        "hard_iron_uT": [float(x) for x in hard_iron_uT],
+        "soft_iron": [[float(x) for x in row] for row in soft_iron],
+    }
+
+
 def override(cfg: Config, key_path: str, value: Any, base_dir: Path | None = None) -> Config:
     """A copy of ``cfg`` with one key (``section.key``) set, validated like a file's."""
     section, _, name = key_path.partition(".")

@@ -59,11 +59,7 @@ def ros_view(cfg: Config) -> rosmsg.RosView:
 def _calibration_json(cfg: Config, source: str) -> str:
     p = cfg.navigation
     return json.dumps(
-        {
-            "source": source,
-            "hard_iron_uT": [float(x) for x in p.mag_hard_iron_uT],
-            "soft_iron": [[float(x) for x in row] for row in p.mag_soft_iron],
-        }
+        config.calibration_document(p.mag_hard_iron_uT, p.mag_soft_iron, source=source)
     )
 
 

@@ -257,11 +257,9 @@ class Settings:
 
     def calibration_doc(self) -> dict[str, Any]:
         p = self.cfg.navigation
-        return {
-            "source": self.calibration_source,
-            "hard_iron_uT": [float(x) for x in p.mag_hard_iron_uT],
-            "soft_iron": [[float(x) for x in r] for r in p.mag_soft_iron],
-        }
+        return config.calibration_document(
+            p.mag_hard_iron_uT, p.mag_soft_iron, source=self.calibration_source
+        )
 
 
 class Queries:
