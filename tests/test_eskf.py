@@ -4,6 +4,7 @@ consistency, and its place in the navigator."""
 from __future__ import annotations
 
 import copy
+import dataclasses
 import math
 
 import numpy as np
@@ -596,3 +597,60 @@ def test_a_lasting_excess_fades_so_the_gravity_corrects_the_tilt():
     fades out, and the gravity corrects the tilt."""
     assert _tilt_after(1e9) > math.radians(0.5)
     assert _tilt_after(5.0) < 0.5 * _tilt_after(1e9)
+
+
+def test_a_filter_interval_propagates_the_covariance_of_its_samples():
+    """Ten 2 kHz samples integrated, then one propagation over their 5 ms, against ten
+    propagations: the same nominal state exactly, and the covariance within what the
+    interval's first-order transition leaves (a small part of what was added)."""
+    a = _filter(4)
+    b = _clone(a)
+    b.params = dataclasses.replace(b.params, update_period_s=0.005)
+    P0 = a.P.copy()
+    dt = 0.0005
+    for k in range(10):
+        w = np.array([0.4, -0.2 + 0.02 * k, 0.9])
+        f = np.array([0.8, -0.4, G + 0.2 * math.sin(k)])
+        a.predict(dt, w, f)
+        b.integrate(dt, w, f)
+        assert b.due(dt) == (k == 9)
+    assert b.propagate() == pytest.approx(10 * dt)
+    assert b.propagate() == 0.0  # nothing left to propagate
+    np.testing.assert_array_equal(b.q_nb, a.q_nb)
+    np.testing.assert_array_equal(b.v_n, a.v_n)
+    np.testing.assert_array_equal(b.p_n, a.p_n)
+    grown = np.abs(a.P - P0).max()
+    assert grown > 0
+    np.testing.assert_allclose(b.P, a.P, atol=0.02 * grown)
+
+
+@pytest.mark.parametrize("rate_hz", [400.0, 2000.0])
+def test_between_filter_steps_the_strapdown_runs_and_the_flags_hold(rate_hz):
+    """Above 1 / update_period_s the navigator propagates and measures once an interval;
+    the samples between carry the strapdown's state and the last step's flags."""
+    s = synthetic.rotating(rate_hz, 4.0, [(3.0, [0.0, 0.0, 0.5])], seed=1)
+    params = NavigatorParams(align_max_s=3.0)
+    params = dataclasses.replace(
+        params, eskf=dataclasses.replace(params.eskf, update_period_s=0.005)
+    )
+    nav = Navigator(params)
+    props = []
+    orig = nav.ins.propagate
+
+    def counting():
+        props.append(nav.ins._dt_sum)
+        return orig()
+
+    nav.ins.propagate = counting
+    q = []
+    for k in range(len(s.t_ns)):
+        nav.push_mag(synthetic.mag_sample(s, k))
+        sol = nav.step_imu(synthetic.imu_sample(s, k))
+        if sol.flags & NavFlags.ALIGNED:
+            q.append(sol.q_nb.copy())
+    period = nav.params.eskf.update_period_s
+    assert props, "the filter never stepped"
+    assert np.allclose(props[1:], period, rtol=0.01)
+    # The attitude follows the truth at every sample, not only at the filter steps.
+    err = synthetic.angle_deg(np.array(q), s.q_nb[-len(q) :])
+    assert err.max() < 1.0

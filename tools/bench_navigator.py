@@ -4,7 +4,7 @@ Feeds a simulated handheld run (truth plus the ADIS16470 error model, an ideal
 magnetometer at a tenth of the IMU rate) straight into ``Navigator``, so the
 number is the navigation core alone, without drivers or transport.
 
-    python tools/bench_navigator.py [--rate-hz 2000] [--duration-s 60]
+    python tools/bench_navigator.py [--rate-hz 2000] [--duration-s 60] [--update-period-s 0.005]
 
 The daemon needs the step well under 1/rate; on a Raspberry-class board expect
 a few times the cost measured on a desktop core.
@@ -13,6 +13,7 @@ a few times the cost measured on a desktop core.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import sys
 import time
 from pathlib import Path
@@ -34,6 +35,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--rate-hz", type=float, default=2000.0)
     ap.add_argument("--duration-s", type=float, default=60.0)
     ap.add_argument("--mag-divider", type=int, default=10, help="IMU samples per field sample")
+    ap.add_argument(
+        "--update-period-s",
+        type=float,
+        help="[eskf] update_period_s (default: the configuration's)",
+    )
     args = ap.parse_args(argv)
 
     traj = make_trajectory("handheld", args.duration_s, seed=0)
@@ -50,7 +56,11 @@ def main(argv: list[str] | None = None) -> int:
         )
         for k, (t, w, a, m) in enumerate(zip(t_ns, omega, f, mag, strict=True))
     ]
-    nav = Navigator(config.load(None).navigation)
+    params = config.load(None).navigation
+    if args.update_period_s is not None:
+        eskf = dataclasses.replace(params.eskf, update_period_s=args.update_period_s)
+        params = dataclasses.replace(params, eskf=eskf)
+    nav = Navigator(params)
     pipeline = Pipeline(nav, imu_period_s=1.0 / args.rate_hz)
     k = 0
     while not nav.aligned and k < len(rows):

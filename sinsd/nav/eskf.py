@@ -96,6 +96,17 @@ class EskfParams:
         "|f| minus it is the vertical accelerometer bias; unset: |f| at the initial rest "
         "(that bias then stays in the gravity estimate)",
     )
+    update_period_s: float = param(
+        0.0005,
+        unit="s",
+        gt=0,
+        le=0.1,
+        doc="the covariance is propagated and the measurements (gravity, field, rest, "
+        "vehicle) are applied at most this often, on the means of the samples between; "
+        "the strapdown integrates every sample. At sample periods of this or longer every "
+        "sample is a filter step (the default: up to 2 kHz). 0.005 makes a 2 kHz step "
+        "about 3x cheaper, but fails a development scenario that every sample passes",
+    )
     gyro_noise_floor_rad_s_rthz: float = param(
         1e-4,
         unit="rad/s/√Hz",
@@ -454,6 +465,23 @@ class ErrorStateFilter:
         self._C = np.eye(3)
         self._Ct = self._C.T
         self._Cf = np.zeros(3)
+        self._Cf_sum = np.zeros(3)
+        """∫ C f̂ dt since the last propagation, m/s."""
+        self._Cf_mean = np.zeros(3)
+        self._dt_sum = 0.0
+        """Time integrated since the last propagation, s."""
+        self._n_sum = 0
+        """Samples integrated since then."""
+        self._w_sum = np.zeros(3)
+        """∫ ω_m dt since then (measured rate), rad."""
+        self.omega_mean_m_b = np.zeros(3)
+        """Mean measured rate over the last filter interval, body axes, rad/s."""
+        self._dt_sample = 0.0
+        """The last sample's period, s (what the per-sample low-passes run at)."""
+        self._w_last = np.zeros(3)
+        self._r_acc_step = 0.0
+        self._r_gyro_step = 0.0
+        """White-noise variances of the interval means the measurements use."""
         self._a_prev = np.zeros(3)
         self._v_prev = np.zeros(3)
         self._p_prev = np.zeros(3)
@@ -513,6 +541,10 @@ class ErrorStateFilter:
         self.g = p.gravity_m_s2 if p.gravity_m_s2 is not None else f_norm
         np.multiply(self.up_n, self.g, out=self.u_n)
         self.north_n[:] = north_n
+        self._Cf_sum.fill(0.0)
+        self._w_sum.fill(0.0)
+        self._dt_sum = 0.0
+        self._n_sum = 0
         self.v_n.fill(0.0)
         self.p_n.fill(0.0)
         self.b_g[:] = gyro_bias_b
@@ -558,7 +590,13 @@ class ErrorStateFilter:
     # -- prediction --------------------------------------------------------------
 
     def predict(self, dt_s: float, omega_m_b: np.ndarray, f_m_b: np.ndarray) -> None:
-        """Integrate one IMU sample (mean rate and specific force over ``dt_s``)."""
+        """Integrate one IMU sample and propagate the covariance over it."""
+        self.integrate(dt_s, omega_m_b, f_m_b)
+        self.propagate()
+
+    def integrate(self, dt_s: float, omega_m_b: np.ndarray, f_m_b: np.ndarray) -> None:
+        """Integrate one IMU sample (mean rate and specific force over ``dt_s``) into the
+        nominal state; the covariance follows at :meth:`propagate`."""
         w, f, C = self._w, self._f, self._C
         np.subtract(omega_m_b, self.b_g, out=self.omega_b)
         fm = self._f_m
@@ -620,7 +658,47 @@ class ErrorStateFilter:
             excess *= weight * fade
             if excess > self._dyn2:
                 self._dyn2 = excess
-        self._propagate(dt_s)
+        # The covariance waits for the filter step (propagate()); what it and the
+        # measurements need of the samples in between is their means.
+        k[()] = dt_s
+        np.multiply(self._Cf, k, out=self._h3)
+        self._Cf_sum += self._h3
+        np.multiply(omega_m_b, k, out=self._h3)
+        self._w_sum += self._h3
+        self._dt_sum += dt_s
+        self._n_sum += 1
+        self._dt_sample = dt_s
+        self._w_last[:] = omega_m_b
+
+    def due(self, dt_s: float) -> bool:
+        """Whether the sample just integrated (period ``dt_s``) ends a filter interval."""
+        return self._dt_sum >= self.params.update_period_s - 0.5 * dt_s
+
+    def propagate(self) -> float:
+        """Propagate the covariance over the samples integrated since the last call (with
+        their mean C f̂); returns that interval, s, for the measurements that follow."""
+        T, n = self._dt_sum, self._n_sum
+        if T <= 0.0:
+            return 0.0
+        if n == 1:  # one sample: its own values, exactly
+            self._propagate(T, self._Cf)
+            self.omega_mean_m_b[:] = self._w_last
+            self._r_acc_step, self._r_gyro_step = self._r_acc, self._r_gyro
+        else:
+            self._k[()] = 1.0 / T
+            np.multiply(self._Cf_sum, self._k, out=self._Cf_mean)
+            np.multiply(self._w_sum, self._k, out=self.omega_mean_m_b)
+            self._propagate(T, self._Cf_mean)
+            # The measurements take the interval's mean specific force, turned to its end
+            # attitude, and the white noise of a mean of n samples.
+            np.matmul(self._Ct, self._Cf_mean, out=self._h3)
+            np.add(self._h3, self.b_a, out=self._f_m)
+            self._r_acc_step, self._r_gyro_step = self._r_acc / n, self._r_gyro / n
+        self._Cf_sum.fill(0.0)
+        self._w_sum.fill(0.0)
+        self._dt_sum = 0.0
+        self._n_sum = 0
+        return T
 
     def _horizontal_excess(self, alpha: float) -> float:
         """|a_lp,h|² minus its expectation from tilt, accelerometer bias and white
@@ -644,13 +722,13 @@ class ErrorStateFilter:
         )
         return ah2 - expected
 
-    def _propagate(self, dt_s: float) -> None:
+    def _propagate(self, dt_s: float, Cf: np.ndarray) -> None:
         Phi, C = self._Phi, self._C
         k = self._k
         k[()] = -dt_s
         np.multiply(C, k, out=Phi[TH, BG])
         np.multiply(C, k, out=Phi[VEL, BA])
-        _skew(self._Cf, self._sk)
+        _skew(Cf, self._sk)
         np.multiply(self._sk, k, out=Phi[VEL, TH])
         for i in range(3):
             Phi[6 + i, 3 + i] = dt_s
@@ -773,7 +851,7 @@ class ErrorStateFilter:
         p, u = self.params, self._m3
         self.gravity_model(u)
         dyn2 = self._dyn2 if at_rest else self._dyn2 + p.acc_dyn_floor_m_s2**2
-        u.diagonal_R(self._r_acc + _colored(dyn2, p.acc_dyn_tau_s, dt_s))
+        u.diagonal_R(self._r_acc_step + _colored(dyn2, p.acc_dyn_tau_s, dt_s))
         # While moving, a body-fixed acceleration (centripetal, about a centre away from
         # the sensor) looks exactly like accelerometer bias: only rests teach the bias.
         # (Velocity and position left alone too lost on the development seeds: through
@@ -938,7 +1016,7 @@ class ErrorStateFilter:
             self._speed_proposal = math.sqrt(_dot(self.v_n, self.v_n))
         np.matmul(u.y, self._S_proposal_inv, out=u.ySinv)
         moving = self._quad(u) > self._rest_gate
-        accelerating = not moving and self._accelerating(dt_s)
+        accelerating = not moving and self._accelerating()
         if moving or accelerating:
             self.counters.rest_refused += moving
             self.counters.rest_accelerating += accelerating
@@ -966,11 +1044,11 @@ class ErrorStateFilter:
             return True
         w = self._zero_w
         np.subtract(omega_m_b, self.b_g, out=w.y)
-        w.diagonal_R(max(self._r_gyro, rate_ms_rad2_s2 / 3.0) + p.zaru_sigma_rad_s**2)
+        w.diagonal_R(max(self._r_gyro_step, rate_ms_rad2_s2 / 3.0) + p.zaru_sigma_rad_s**2)
         self._update(w, self._gate[3])
         return True
 
-    def _accelerating(self, dt_s: float) -> bool:
+    def _accelerating(self) -> bool:
         """Whether the low-passed linear acceleration contradicts zero (χ², rest level).
 
         a_n = C(f − b_a) − u_n ≈ [u_n]× δθ + C δb_a at rest; its white-noise part
@@ -981,7 +1059,8 @@ class ErrorStateFilter:
         _skew(self.u_n, H[:, TH])
         H[:, BA] = self._C
         u.y[:] = self._a_lp
-        alpha = min(dt_s / self.params.rest_acc_tau_s, 1.0)
+        # The low-pass runs at every sample (integrate), not at the filter's steps.
+        alpha = min(self._dt_sample / self.params.rest_acc_tau_s, 1.0)
         u.diagonal_R(self._r_acc * alpha / (2.0 - alpha))
         np.matmul(self.P, H.T, out=u.PHt)
         np.matmul(H, u.PHt, out=u.S)

@@ -238,6 +238,8 @@ class Navigator:
         self._nominal_dt_s = 0.0
         self._zupt_prev = False
         self._relearn_mag_gates = False
+        self._filter_flags = NavFlags.ALIGNED
+        """What the error-state filter did at its last step (samples between its steps)."""
         """The last step took a zero velocity (a rest may go on while the body rotates)."""
         # The eskf needs the rest detector whether or not the article's dead reckoning is on.
         self._dr = params.dead_reckoning.enabled or self._eskf
@@ -766,10 +768,20 @@ class Navigator:
             # the alignment's mean rate off by up to 2 × its amplitude / duration).
             dr.rest.set_gyro_bias(ins.b_g)
             dr.detect(t_ns, self._omega_b, self._f_b)
-        ins.predict(dt_s, self._omega_b, self._f_b)
-        if dt_s > p.max_gap_s:
+        ins.integrate(dt_s, self._omega_b, self._f_b)
+        gap = dt_s > p.max_gap_s
+        if not (gap or self._missed or ins.due(dt_s)):
+            # Between filter steps: the strapdown's state, the last filter step's flags.
+            quat.positive(ins.q_nb, out=sol.q_nb)
+            sol.omega_b_rad_s[:] = ins.omega_b
+            sol.v_n_m_s[:] = ins.v_n
+            sol.p_n_m[:] = ins.p_n
+            sol.flags = self._filter_flags
+            return sol
+        gap_s, dt_s = dt_s, ins.propagate()
+        if gap:
             c.gaps_bridged += 1
-            ins.bridge_gap(dt_s)
+            ins.bridge_gap(gap_s)
             self._ins_invalid = True
         at_rest = False
         # A zero velocity begins where nothing moves (a quiet gyro too: a smooth cruise
@@ -781,7 +793,7 @@ class Navigator:
         if not dr.rest.still or not begins:
             ins.rest_ended(dt_s)
         else:
-            at_rest = ins.update_rest(self._omega_b, dt_s, dr.at_rest, dr.rest.gyro_ms_rad2_s2)
+            at_rest = ins.update_rest(ins.omega_mean_m_b, dt_s, dr.at_rest, dr.rest.gyro_ms_rad2_s2)
         self._zupt_prev = at_rest
         if at_rest:
             flags |= NavFlags.AT_REST | NavFlags.ZUPT
@@ -816,6 +828,7 @@ class Navigator:
         sol.p_n_m[:] = ins.p_n
         ins.position_variance_n(sol.p_var_m2)
         sol.flags = flags
+        self._filter_flags = flags & ~NavFlags.MISSED_INPUT
         return sol
 
     def _take_mag(self, t_ns: int) -> bool:
