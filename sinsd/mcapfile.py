@@ -39,6 +39,7 @@ from sinsd import rosmsg
 from sinsd.conventions import NS_PER_S
 from sinsd.recording import RecordingError
 from sinsd.samples import ImuSample, MagSample
+from sinsd.transport.wire import PoseMessage
 
 __all__ = [
     "COMPRESSIONS",
@@ -293,8 +294,8 @@ class McapRecording:
                 m = rosmsg.decode_mag_raw(data)
                 yield MagSample(m.t_ns, m.mag_s_uT, m.t_sigma_ns)
 
-    def poses(self) -> Iterator[rosmsg.NavPose]:
-        """The recorded poses (``/sinsd/pose``)."""
+    def poses(self) -> Iterator[PoseMessage]:
+        """The recorded poses (``/sinsd/pose``), as Zenoh clients get them."""
         for _, schema, _, data in self.messages():
             if schema == rosmsg.NavPoseCdr.TYPE:
                 yield rosmsg.decode_nav_pose(data)

@@ -16,6 +16,8 @@ import struct
 from dataclasses import dataclass
 from typing import Any, Final
 
+from sinsd.transport.wire import PoseMessage
+
 __all__ = [
     "CDR_LE",
     "MESSAGE_TYPES",
@@ -27,7 +29,6 @@ __all__ = [
     "MagRaw",
     "MagRawCdr",
     "MagneticFieldCdr",
-    "NavPose",
     "NavPoseCdr",
     "OdometryCdr",
     "RosView",
@@ -298,23 +299,6 @@ class MagRaw:
     mag_s_uT: tuple[float, float, float]
 
 
-@dataclass(frozen=True, slots=True)
-class NavPose:
-    """A decoded ``sinsd_msgs/msg/NavPose``: the daemon's pose record in full."""
-
-    t_ns: int
-    wall_ns: int
-    seq: int
-    q_nb: tuple[float, float, float, float]
-    p_n_m: tuple[float, float, float]
-    v_n_m_s: tuple[float, float, float]
-    omega_b_rad_s: tuple[float, float, float]
-    att_var_rad2: tuple[float, float, float]
-    p_var_m2: tuple[float, float, float]
-    flags: int
-    frame: str
-
-
 class ImuRawCdr(_Encoder):
     """Packs ``sinsd_msgs/msg/ImuRaw``."""
 
@@ -394,16 +378,20 @@ def decode_mag_raw(data: bytes | bytearray | memoryview) -> MagRaw:
     return MagRaw(v[1], v[2], v[3], v[4], v[5:8])
 
 
-def decode_nav_pose(data: bytes | bytearray | memoryview) -> NavPose:
+def decode_nav_pose(data: bytes | bytearray | memoryview) -> PoseMessage:
+    """A ``sinsd_msgs/msg/NavPose`` as the pose record Zenoh clients get
+    (``sinsd.transport.wire.PoseMessage``)."""
     v = _body(data, _POSE_PREFIX, "sinsd_msgs/msg/NavPose")
     n = v[-1]
     start = _POSE_PREFIX.size
     if n < 1 or len(data) < start + n:
         raise CdrError(f"sinsd_msgs/msg/NavPose: frame string of {n} bytes runs past the end")
     frame = bytes(data[start : start + n - 1]).decode("utf-8", "replace")
-    return NavPose(
-        v[1], v[2], v[3], v[4:8], v[8:11], v[11:14], v[14:17], v[17:20], v[20:23], v[23], frame
-    )
+    return PoseMessage(
+        seq=v[3], t_ns=v[1], wall_ns=v[2], frame=frame, flags=v[23], q_nb=v[4:8],
+        p_n_m=v[8:11], v_n_m_s=v[11:14], omega_b_rad_s=v[14:17], att_var_rad2=v[17:20],
+        p_var_m2=v[20:23],
+    )  # fmt: skip
 
 
 # --- sinsd's solution in ROS conventions ------------------------------------------------------
