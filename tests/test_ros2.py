@@ -4,6 +4,7 @@ rmw_zenoh subscriber would receive it, every message decoded with rosbags."""
 
 from __future__ import annotations
 
+import itertools
 import re
 import time
 
@@ -169,7 +170,9 @@ def test_every_sample_carries_rmw_zenohs_attachment(ros_daemon):
             msg = store.deserialize_cdr(payload, TYPES[name])
             assert ts == msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec
             assert abs(ts - time.time_ns()) < 60 * 10**9  # wall clock
-        assert seqs == list(range(seqs[0], seqs[0] + len(seqs))), name
+        # One more per put; a put may be dropped on a congested link (best effort).
+        assert all(b > a for a, b in itertools.pairwise(seqs)), name
+        assert seqs[-1] - seqs[0] + 1 - len(seqs) <= 0.01 * len(seqs), name
         assert len(gids) == 1
 
 
