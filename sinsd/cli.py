@@ -366,12 +366,9 @@ def _calibrate_live(args: argparse.Namespace) -> int:
             print("calibrate: not sent", file=sys.stderr)
             return 0
     doc = config.calibration_document(cal.hard_iron_uT, cal.soft_iron)
-    socket_path = None
-    if args.config:  # the daemon's own control socket, where its file names one
-        socket_path = config.load(args.config).zenoh.control_socket or None
     replies = client.query(
         "calibration", json.dumps(doc), prefix=prefix, connect=connect,
-        control_socket=socket_path,
+        control_socket=_control_socket(args),
     )  # fmt: skip
     if not replies:
         raise CliError(
@@ -468,6 +465,15 @@ def _client_target(args: argparse.Namespace) -> tuple[str | None, tuple[str, ...
     return prefix, connect
 
 
+def _control_socket(args: argparse.Namespace) -> str | None:
+    """The daemon's control socket as its --config names it (None: the default places)."""
+    if not args.config:
+        return None
+    from sinsd import config
+
+    return config.load(args.config).zenoh.control_socket or None
+
+
 def _flag_names(flags: int) -> str:
     from sinsd.samples import NavFlags
 
@@ -541,8 +547,13 @@ def cmd_record(args: argparse.Namespace) -> int:
     prefix, connect = _client_target(args)
     prefix = prefix or default_prefix()
 
+    socket_path = _control_socket(args)
+
     def fetch(name: str):
-        for ok, value in client.query(name, prefix=prefix, connect=connect, timeout_s=2.0):
+        replies = client.query(
+            name, prefix=prefix, connect=connect, timeout_s=2.0, control_socket=socket_path
+        )
+        for ok, value in replies:
             if ok:
                 return value
         return None

@@ -48,6 +48,8 @@ __all__ = [
     "McapWriter",
     "Recalibration",
     "RecordingReadError",
+    "Reset",
+    "Restart",
     "is_mcap",
     "read",
 ]
@@ -120,12 +122,10 @@ class McapWriter:
         self._imu_raw = rosmsg.ImuRawCdr()
         self._mag_raw = rosmsg.MagRawCdr()
         self._pose = rosmsg.NavPoseCdr(nav_frame)
-        self.counts = dict.fromkeys(self._ch, 0)
         self.closed = False
 
     def _put(self, name: str, seq: int, t_ns: int, wall_ns: int, data: bytearray) -> None:
         self._w.add_message(self._ch[name], wall_ns, bytes(data), wall_ns, seq & 0xFFFFFFFF)
-        self.counts[name] += 1
         nxt = self._next_flush_ns
         if nxt is None:
             self._next_flush_ns = t_ns + self._flush_ns
@@ -218,6 +218,23 @@ class Recalibration:
     soft_iron: tuple[tuple[float, ...], ...]
 
 
+@dataclass(frozen=True, slots=True)
+class Restart:
+    """The daemon's navigator restarted with a new configuration (TOML) and calibration."""
+
+    config_toml: str
+    calibration: Recalibration
+
+
+@dataclass(frozen=True, slots=True)
+class Reset:
+    """The daemon's navigator was told to align again."""
+
+
+def _recalibration(cal: Mapping[str, Any]) -> Recalibration:
+    return Recalibration(tuple(cal["hard_iron_uT"]), tuple(map(tuple, cal["soft_iron"])))
+
+
 @dataclass
 class McapRecording:
     """What :func:`read` found: metadata first, then the messages on demand."""
@@ -264,8 +281,9 @@ class McapRecording:
                     elif isinstance(rec, Schema):
                         schemas[rec.id] = rec.name
                     elif isinstance(rec, Metadata):
-                        if changes and counts:
-                            yield "", rec.name, 0, json.dumps(dict(rec.metadata)).encode()
+                        if counts:  # a change during the recording, not its start
+                            if changes:
+                                yield "", rec.name, 0, json.dumps(dict(rec.metadata)).encode()
                         else:
                             self.metadata[rec.name] = dict(rec.metadata)
         except (McapError, struct.error, EOFError, ValueError, KeyError) as exc:
@@ -274,19 +292,22 @@ class McapRecording:
             self.truncated += f" (after {n} messages)"
 
     def samples(
-        self, *, calibrations: bool = False
-    ) -> Iterator[ImuSample | MagSample | Recalibration]:
+        self, *, events: bool = False
+    ) -> Iterator[ImuSample | MagSample | Recalibration | Restart | Reset]:
         """The raw IMU and field samples in the order the pipeline handled them; with
-        ``calibrations``, a calibration set during the recording comes between them as a
-        :class:`Recalibration` where the daemon took it."""
+        ``events``, what the daemon did to its navigator during the recording comes
+        between them where it did it: a :class:`Recalibration`, a :class:`Restart` (new
+        configuration) or a :class:`Reset`."""
         imu_t, mag_t = rosmsg.ImuRawCdr.TYPE, rosmsg.MagRawCdr.TYPE
-        for topic, schema, _, data in self.messages(changes=calibrations):
+        for topic, schema, _, data in self.messages(changes=events):
             if not topic:
+                doc = json.loads(data)
                 if schema == "sinsd.calibration":
-                    cal = json.loads(json.loads(data)["json"])
-                    yield Recalibration(
-                        tuple(cal["hard_iron_uT"]), tuple(map(tuple, cal["soft_iron"]))
-                    )
+                    yield _recalibration(json.loads(doc["json"]))
+                elif schema == "sinsd.restart":
+                    yield Restart(doc["toml"], _recalibration(json.loads(doc["calibration"])))
+                elif schema == "sinsd.reset":
+                    yield Reset()
             elif schema == imu_t:
                 r = rosmsg.decode_imu_raw(data)
                 yield ImuSample(r.t_ns, r.omega_s_rad_s, r.f_s_m_s2, r.temp_c, r.missed, r.diag)
@@ -326,6 +347,11 @@ def read(path: str | Path) -> McapRecording:
             found = True
             break
     messages.close()
+    fmt = rec.metadata.get("sinsd", {}).get("format", FORMAT_VERSION)
+    if fmt != FORMAT_VERSION:
+        raise RecordingReadError(
+            f"{path}: recording format {fmt!r}; this sinsd reads format {FORMAT_VERSION!r}"
+        )
     if not found:
         why = f"; {rec.truncated}" if rec.truncated else ""
         raise RecordingReadError(

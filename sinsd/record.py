@@ -26,6 +26,7 @@ import numpy as np
 from sinsd import __version__, config, mcapfile, rosmsg
 from sinsd.config import Config, ConfigError, RecordConfig
 from sinsd.conventions import NS_PER_S
+from sinsd.nav.navigator import Navigator
 from sinsd.pipeline import Pipeline
 from sinsd.samples import ImuSample, MagSample, NavSolution
 
@@ -121,14 +122,7 @@ def recorded_config(rec: mcapfile.McapRecording) -> Config:
             f"{rec.path}: the recording holds no configuration (recorded without access to "
             "the daemon's config queryable): give one with --config"
         )
-    import tomllib
-
-    where = f"{rec.path} (recorded configuration)"
-    try:
-        doc = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"{where}: {exc}") from None
-    cfg = config.from_mapping(doc, where)
+    cfg = _config_from(text, f"{rec.path} (recorded configuration)")
     cal = rec.calibration
     if cal is not None:
         try:
@@ -139,27 +133,54 @@ def recorded_config(rec: mcapfile.McapRecording) -> Config:
 
 
 def feed(pipeline: Pipeline, rec: mcapfile.McapRecording) -> int:
-    """Replay ``rec`` through ``pipeline`` as the daemon ran it, calibrations set during the
-    recording applied where it took them; returns how many were."""
+    """Replay ``rec`` through ``pipeline`` as the daemon ran it: a calibration set, a
+    configuration set (navigator restarted) or a reset during the recording applied
+    where the daemon did it. Returns how many such events there were."""
     n = 0
-    nav = pipeline.nav
-    for item in rec.samples(calibrations=True):
+    for item in rec.samples(events=True):
         if isinstance(item, ImuSample):
             pipeline.imu(item)
         elif isinstance(item, MagSample):
             pipeline.mag(item)
         else:
-            if nav is not None:
-                nav.set_calibration(np.array(item.hard_iron_uT), np.array(item.soft_iron))
             n += 1
+            nav = pipeline.nav
+            if isinstance(item, mcapfile.Recalibration):
+                if nav is not None:
+                    nav.set_calibration(np.array(item.hard_iron_uT), np.array(item.soft_iron))
+            elif isinstance(item, mcapfile.Restart):
+                cfg = _config_from(
+                    item.config_toml, f"{rec.path} (configuration set while recording)"
+                )
+                cal = item.calibration
+                cfg = config.with_calibration(cfg, cal.hard_iron_uT, cal.soft_iron)
+                pipeline.nav = Navigator(cfg.navigation)
+            elif nav is not None:
+                nav.reset()
     return n
 
 
-def _expand(pattern: str, index: int) -> Path:
+def _config_from(text: str, where: str) -> Config:
+    import tomllib
+
+    try:
+        doc = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"{where}: {exc}") from None
+    return config.from_mapping(doc, where)
+
+
+def _expand(pattern: str) -> Path:
+    """``pattern`` with its strftime fields, ``-1``, ``-2``… added until no file has the
+    name: a restart in the same second, or a fixed path, never truncates a recording (a
+    device or FIFO is written as it is)."""
     path = Path(time.strftime(pattern))
-    if index and path.exists():
-        path = path.with_name(f"{path.stem}-{index}{path.suffix}")
-    return path
+    k = 0
+    name = path
+    while name.is_file():
+        k += 1
+        name = path.with_name(f"{path.stem}-{k}{path.suffix}")
+    return name
 
 
 class RecorderSink:
@@ -211,7 +232,7 @@ class RecorderSink:
 
     def _open(self) -> None:
         cfg = self._cfg
-        path = _expand(self.rc.path, len(self.files))
+        path = _expand(self.rc.path)
         path.parent.mkdir(parents=True, exist_ok=True)
         meta = metadata(
             recorder="sinsd run ([record])",
@@ -301,6 +322,31 @@ class RecorderSink:
         except (OSError, ValueError) as exc:
             self._fail(exc)
 
+    def restarted(self, cfg: Config, source: str) -> None:
+        """The navigator restarted with ``cfg`` (a configuration set): a replay restarts
+        there too, with this configuration and calibration."""
+        self._cfg, self._cal_source = cfg, source
+        w = self._writer
+        if w is None:
+            return
+        p = cfg.navigation
+        w.set_calibration(p.mag_hard_iron_uT, p.mag_soft_iron)
+        doc = {"toml": _config_toml(config.to_document(cfg)),
+               "calibration": _calibration_json(cfg, source)}  # fmt: skip
+        try:
+            w.add_metadata("sinsd.restart", doc)
+        except (OSError, ValueError) as exc:
+            self._fail(exc)
+
+    def reset(self) -> None:
+        """The navigator was told to align again: so is a replay, there."""
+        w = self._writer
+        if w is not None:
+            try:
+                w.add_metadata("sinsd.reset", {})
+            except (OSError, ValueError) as exc:
+                self._fail(exc)
+
     @property
     def size_bytes(self) -> int:
         """Size of the file being written (0 once stopped)."""
@@ -308,13 +354,18 @@ class RecorderSink:
         return w.size_bytes if w is not None else 0
 
     def set_calibration(self, cfg: Config, source: str) -> None:
-        """A calibration set while recording: the field messages use it from here on."""
-        self._cfg = cfg
+        """A calibration set while recording: the field messages use it from here on,
+        and a replay applies it where it was set. A write that fails ends the recording
+        (as any other), never the caller."""
+        self._cfg, self._cal_source = cfg, source
         w = self._writer
         if w is not None:
             p = cfg.navigation
             w.set_calibration(p.mag_hard_iron_uT, p.mag_soft_iron)
-            w.add_metadata("sinsd.calibration", {"json": _calibration_json(cfg, source)})
+            try:
+                w.add_metadata("sinsd.calibration", {"json": _calibration_json(cfg, source)})
+            except (OSError, ValueError) as exc:
+                self._fail(exc)
 
     def close(self) -> None:
         w, self._writer = self._writer, None
@@ -336,7 +387,6 @@ class ZenohRecording:
         self.counts = {"imu": 0, "mag": 0, "pose": 0, "status": 0}
         self.gaps = {"imu": 0, "mag": 0, "pose": 0}
         self.malformed = 0
-        self.first_imu_seq: int | None = None
         self.config_note = ""
 
 
@@ -408,15 +458,19 @@ def record_zenoh(
             queue.append((str(sample.key_expr).rpartition("/")[2], sample.payload.to_bytes()))
             cond.notify()
 
-    writer = mcapfile.McapWriter(
-        path,
-        nav_frame=nav_frame,
-        view=ros_view(cfg) if (ros_messages and cfg is not None) else None,
-        metadata=meta,
-        compression=compression,
-        flush_period_s=flush_period_s,
-    )
     session = open_session(ZenohSettings.for_client(connect))
+    try:
+        writer = mcapfile.McapWriter(
+            path,
+            nav_frame=nav_frame,
+            view=ros_view(cfg) if (ros_messages and cfg is not None) else None,
+            metadata=meta,
+            compression=compression,
+            flush_period_s=flush_period_s,
+        )
+    except BaseException:
+        session.close()
+        raise
     last_seq: dict[str, int] = {}
     # A pose travels at a higher Zenoh priority than its IMU sample and may arrive first:
     # it waits (a few at most) for the sample's specific force, which /imu/data needs.
@@ -444,8 +498,6 @@ def record_zenoh(
                 try:
                     if name == "imu":
                         m = wire.decode_imu(payload)
-                        if result.first_imu_seq is None:
-                            result.first_imu_seq = m.seq
                         writer.imu_raw(
                             m.seq, m.t_ns, m.wall_ns, m.omega_s_rad_s, m.f_s_m_s2, m.temp_c,
                             m.missed,

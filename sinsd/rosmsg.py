@@ -20,7 +20,6 @@ from sinsd.transport.wire import PoseMessage
 
 __all__ = [
     "CDR_LE",
-    "MESSAGE_TYPES",
     "TYPE_HASHES",
     "CdrError",
     "ImuCdr",
@@ -122,17 +121,6 @@ def schema_text(name: str) -> str:
     root = _short(name)
     visit(root)
     return _DEFS[root] + "".join(f"{'=' * 80}\nMSG: {t}\n{_DEFS[t]}" for t in order)
-
-
-MESSAGE_TYPES: Final = (
-    "sensor_msgs/msg/Imu",
-    "sensor_msgs/msg/MagneticField",
-    "nav_msgs/msg/Odometry",
-    "sinsd_msgs/msg/ImuRaw",
-    "sinsd_msgs/msg/MagRaw",
-    "sinsd_msgs/msg/NavPose",
-)
-"""Every message type this module encodes."""
 
 
 def dds_type_name(name: str) -> str:

@@ -115,11 +115,17 @@ def test_sinsd_record_records_a_running_daemon(run, tmp_path):
     imu = [s for s in rec.samples() if hasattr(s, "f_s_m_s2")]
     assert 2.5 * 200 < len(imu) < 5 * 200
     t = [s.t_ns for s in imu]
-    assert all(b - a == pytest.approx(5_000_000, rel=0.2) for a, b in itertools.pairwise(t))
+    # Consecutive samples 5 ms apart, but for the rare one lost on the way (best effort).
+    steps = [(b - a) / 5_000_000 for a, b in itertools.pairwise(t)]
+    assert all(abs(k - round(k)) < 0.2 and round(k) >= 1 for k in steps)
+    assert sum(round(k) > 1 for k in steps) <= 10
     topics: dict[str, int] = {}
     for topic, *_ in rec.messages():
         topics[topic] = topics.get(topic, 0) + 1
-    assert topics["/sinsd/pose"] == topics["/odom"] == topics["/imu/data"]
+    assert topics["/sinsd/pose"] == topics["/odom"]
+    # /imu/data needs the pose's IMU sample; the last poses may end the recording
+    # before theirs arrives (they travel at a higher priority).
+    assert topics["/sinsd/pose"] - 64 <= topics["/imu/data"] <= topics["/sinsd/pose"]
     assert topics["/sinsd/mag_raw"] > 2.5 * 100
     assert topics.get("/sinsd/status", 0) >= 2
     assert main(["replay", str(run["outside"]), "--out", str(tmp_path / "p.csv")]) == 0

@@ -31,10 +31,11 @@ from sinsd.samples import NavFlags
 G = synthetic.G
 
 
-def _filter(seed: int = 0) -> ErrorStateFilter:
-    """A filter in a random attitude, moving, with biases, its P filled in."""
+def _filter(seed: int = 0, **params) -> ErrorStateFilter:
+    """A filter in a random attitude, moving, with biases, its P filled in (nominal
+    period 5 ms); ``params`` set EskfParams."""
     rng = np.random.default_rng(seed)
-    f = ErrorStateFilter(EskfParams())
+    f = ErrorStateFilter(EskfParams(**params))
     q = Rotation.random(random_state=seed).as_quat(scalar_first=True)
     f.initialise(
         q,
@@ -603,9 +604,9 @@ def test_a_filter_interval_propagates_the_covariance_of_its_samples():
     """Ten 2 kHz samples integrated, then one propagation over their 5 ms, against ten
     propagations: the same nominal state exactly, and the covariance within what the
     interval's first-order transition leaves (a small part of what was added)."""
-    a = _filter(4)
+    # Initialised for a 5 ms nominal period: a 50 ms step is ten samples.
+    a = _filter(4, update_period_s=0.05)
     b = _clone(a)
-    b.params = dataclasses.replace(b.params, update_period_s=0.005)
     P0 = a.P.copy()
     dt = 0.0005
     for k in range(10):
@@ -613,8 +614,8 @@ def test_a_filter_interval_propagates_the_covariance_of_its_samples():
         f = np.array([0.8, -0.4, G + 0.2 * math.sin(k)])
         a.predict(dt, w, f)
         b.integrate(dt, w, f)
-        assert b.due(dt) == (k == 9)
-    assert b.propagate() == pytest.approx(10 * dt)
+        assert b.due() == (k == 9)
+    assert b.propagate() == pytest.approx(10 * dt)  # the time integrated, not the nominal
     assert b.propagate() == 0.0  # nothing left to propagate
     np.testing.assert_array_equal(b.q_nb, a.q_nb)
     np.testing.assert_array_equal(b.v_n, a.v_n)
@@ -642,15 +643,43 @@ def test_between_filter_steps_the_strapdown_runs_and_the_flags_hold(rate_hz):
         return orig()
 
     nav.ins.propagate = counting
-    q = []
+    q, flags, stepped = [], [], []
     for k in range(len(s.t_ns)):
         nav.push_mag(synthetic.mag_sample(s, k))
+        n = len(props)
         sol = nav.step_imu(synthetic.imu_sample(s, k))
         if sol.flags & NavFlags.ALIGNED:
             q.append(sol.q_nb.copy())
+            flags.append(int(sol.flags))
+            stepped.append(len(props) > n)
     period = nav.params.eskf.update_period_s
     assert props, "the filter never stepped"
     assert np.allclose(props[1:], period, rtol=0.01)
-    # The attitude follows the truth at every sample, not only at the filter steps.
-    err = synthetic.angle_deg(np.array(q), s.q_nb[-len(q) :])
+    # Between steps the flags are the last step's, and the attitude moves on with the
+    # strapdown at every sample (0.5 rad/s turns it 0.07° a sample at 400 Hz, 0.014° at
+    # 2 kHz), following the truth, not only at the filter steps.
+    between = [i for i in range(1, len(flags)) if not stepped[i]]
+    assert between and all(flags[i] == flags[i - 1] for i in between)
+    q = np.array(q)
+    turned = synthetic.angle_deg(q[1:], q[:-1])
+    assert turned[-int(rate_hz) :].min() > 0.5 * np.degrees(0.5 / rate_hz)
+    err = synthetic.angle_deg(q, s.q_nb[-len(q) :])
     assert err.max() < 1.0
+
+
+def test_every_sample_is_a_filter_step_by_default_even_with_jittered_stamps():
+    """The default step (every sample up to 2 kHz) does not merge samples whose stamps
+    come early: every aligned sample propagates the covariance."""
+    s = synthetic.rotating(2000.0, 4.0, [(1.0, [0.0, 0.0, 0.5])], seed=2)
+    rng = np.random.default_rng(0)
+    jitter = np.where(rng.random(len(s.t_ns)) < 0.05, -200_000, 0)  # 5 % 200 µs early
+    s.t_ns = s.t_ns + jitter
+    nav = Navigator(NavigatorParams(align_max_s=3.0))
+    props = []
+    orig = nav.ins.propagate
+    nav.ins.propagate = lambda: props.append(1) or orig()
+    aligned = 0
+    for k in range(len(s.t_ns)):
+        aligned += bool(nav.step_imu(synthetic.imu_sample(s, k)).flags & NavFlags.ALIGNED)
+    assert aligned > 1000
+    assert len(props) >= aligned - 1

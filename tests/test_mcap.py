@@ -404,3 +404,32 @@ def test_rotation_by_time_counts_sample_time(tmp_path):
     n_imu = sum(1 for r in read_sensor_csv(SENSORS) if r.omega_s_rad_s is not None)
     assert len(spans) == int(n_imu * PERIOD_S // 5.0) + 1
     assert all(4.9 < s < 5.1 for s in spans[:-1])
+
+
+def test_a_reset_and_a_configuration_set_while_recording_replay_where_they_came(tmp_path):
+    cfg = config.load(CONFIG)
+    path = tmp_path / "events.mcap"
+    sink = RecorderSink(RecordConfig(path=str(path)), cfg, prefix="p", imu_period_s=PERIOD_S,
+                        calibration_source="file")  # fmt: skip
+    got = Collect()
+    pipeline = Pipeline(Navigator(cfg.navigation), Fanout(got, sink), imu_period_s=PERIOD_S)
+    samples = list(read_sensor_samples(SENSORS))
+    third = len(samples) // 3
+    pipeline.feed(samples[:third])
+    pipeline.nav.reset()  # as the daemon's reset queryable does
+    sink.reset()
+    pipeline.feed(samples[third : 2 * third])
+    new = config.override(cfg, "navigation.mag_max_age_s", 0.08)
+    pipeline.nav = Navigator(new.navigation)  # as a configuration set does
+    sink.restarted(new, "file")
+    pipeline.feed(samples[2 * third :])
+    sink.close()
+
+    rec = mcapfile.read(path)
+    again = Collect()
+    replay = Pipeline(Navigator(recorded_config(rec).navigation), again, imu_period_s=PERIOD_S)
+    assert feed(replay, rec) == 2
+    assert replay.nav.params.mag_max_age_s == 0.08
+    assert [_pose_fields(s) for s in again.solutions] == [_pose_fields(s) for s in got.solutions]
+    # The recording's own configuration stays the one it started with.
+    assert recorded_config(mcapfile.read(path)).navigation.mag_max_age_s == 0.05

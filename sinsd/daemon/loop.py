@@ -506,6 +506,8 @@ class Daemon:
     def _reset(self) -> None:
         assert self.pipeline is not None and self.pipeline.nav is not None
         self.pipeline.nav.reset()
+        if self.recorder is not None:
+            self.recorder.reset()
         log.info("reset requested over zenoh: redoing the initial alignment")
 
     def _recalibrate(self, cfg: Any) -> None:
@@ -521,16 +523,20 @@ class Daemon:
         )
 
     def _calibration_changed(self, cfg: Any) -> None:
-        if self.recorder is not None:
-            self.recorder.set_calibration(cfg, self.settings.calibration_source)
         if self.ros2 is not None:
             p = cfg.navigation
             self.ros2.view.set_calibration(p.mag_hard_iron_uT, p.mag_soft_iron)
+        if self.recorder is not None:
+            self.recorder.set_calibration(cfg, self.settings.calibration_source)
 
     def _restart_navigator(self, cfg: Any) -> None:
         assert self.pipeline is not None
         self.pipeline.nav = Navigator(cfg.navigation)
-        self._calibration_changed(cfg)
+        if self.ros2 is not None:
+            p = cfg.navigation
+            self.ros2.view.set_calibration(p.mag_hard_iron_uT, p.mag_soft_iron)
+        if self.recorder is not None:
+            self.recorder.restarted(cfg, self.settings.calibration_source)
         log.info(
             "navigator restarted with new parameters (calibration: %s)",
             self.settings.calibration_source,

@@ -481,6 +481,7 @@ class ErrorStateFilter:
         self._w_last = np.zeros(3)
         self._r_acc_step = 0.0
         self._r_gyro_step = 0.0
+        self._samples_per_step = 1
         """White-noise variances of the interval means the measurements use."""
         self._a_prev = np.zeros(3)
         self._v_prev = np.zeros(3)
@@ -541,6 +542,7 @@ class ErrorStateFilter:
         self.g = p.gravity_m_s2 if p.gravity_m_s2 is not None else f_norm
         np.multiply(self.up_n, self.g, out=self.u_n)
         self.north_n[:] = north_n
+        self._relearn_field = False
         self._Cf_sum.fill(0.0)
         self._w_sum.fill(0.0)
         self._dt_sum = 0.0
@@ -560,6 +562,7 @@ class ErrorStateFilter:
         self._q_gyro = max(float(np.mean(gyro_var)) * dt_s, p.gyro_noise_floor_rad_s_rthz**2)
         self._q_acc = max(float(np.mean(f_var)) * dt_s, p.acc_noise_floor_m_s2_rthz**2)
         self._r_gyro = self._q_gyro / dt_s
+        self._samples_per_step = max(1, round(p.update_period_s / dt_s))
         self._r_acc = self._q_acc / dt_s
         P = self.P
         P.fill(0.0)
@@ -670,9 +673,11 @@ class ErrorStateFilter:
         self._dt_sample = dt_s
         self._w_last[:] = omega_m_b
 
-    def due(self, dt_s: float) -> bool:
-        """Whether the sample just integrated (period ``dt_s``) ends a filter interval."""
-        return self._dt_sum >= self.params.update_period_s - 0.5 * dt_s
+    def due(self) -> bool:
+        """Whether the sample just integrated ends a filter interval: the samples per
+        step follow from ``update_period_s`` and the nominal period, so that timestamp
+        jitter never merges two samples when every sample is a step."""
+        return self._n_sum >= self._samples_per_step
 
     def propagate(self) -> float:
         """Propagate the covariance over the samples integrated since the last call (with
@@ -1109,7 +1114,7 @@ class ErrorStateFilter:
             self._update(u, self._gate[3])
 
     def bridge_gap(self, gap_s: float) -> None:
-        """After ``predict`` over an input gap too long to integrate: position held where
+        """After integrating an input gap too long to integrate: position held where
         it was before the gap, velocity unknown."""
         self.p_n[:] = self._p_prev
         P = self.P

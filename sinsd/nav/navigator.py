@@ -312,6 +312,7 @@ class Navigator:
     def reset(self) -> None:
         """Start over: redo the initial alignment (position will restart at zero)."""
         self._aligned = False
+        self._filter_flags = NavFlags.ALIGNED
         self._acc_f = _Accumulator()
         self._acc_w = _Accumulator()
         self._acc_m = _Accumulator()
@@ -770,7 +771,7 @@ class Navigator:
             dr.detect(t_ns, self._omega_b, self._f_b)
         ins.integrate(dt_s, self._omega_b, self._f_b)
         gap = dt_s > p.max_gap_s
-        if not (gap or self._missed or ins.due(dt_s)):
+        if not (gap or self._missed or ins.due()):
             # Between filter steps: the strapdown's state, the last filter step's flags.
             quat.positive(ins.q_nb, out=sol.q_nb)
             sol.omega_b_rad_s[:] = ins.omega_b

@@ -30,6 +30,7 @@ __all__ = [
     "ATTACHMENT_STYLES",
     "QOS_SENSOR_DATA",
     "Ros2Node",
+    "Topic",
     "attachment",
     "data_key",
     "fully_qualified",
@@ -117,10 +118,10 @@ class Topic:
 
 
 class _Pub:
-    __slots__ = ("att", "gid", "key", "pub", "seq", "token")
+    __slots__ = ("att", "gid", "pub", "seq", "token")
 
-    def __init__(self, pub: Any, key: str, token: Any, gid: bytes) -> None:
-        self.pub, self.key, self.token, self.gid = pub, key, token, gid
+    def __init__(self, pub: Any, token: Any, gid: bytes) -> None:
+        self.pub, self.token, self.gid = pub, token, gid
         self.seq = 0
         self.att = bytearray(_CURRENT.size)
 
@@ -164,10 +165,9 @@ class Ros2Node:
                 priority=zenoh.Priority.DATA_HIGH,
                 express=True,
             )
-            self._pubs[name] = _Pub(pub, key, session.liveliness().declare_token(tok), gid)
+            self._pubs[name] = _Pub(pub, session.liveliness().declare_token(tok), gid)
             self.keys[name] = key
             self.tokens.append(tok)
-        self.published = dict.fromkeys(topics, 0)
 
     def put(self, name: str, payload: bytearray, source_timestamp_ns: int) -> None:
         p = self._pubs[name]
@@ -178,7 +178,6 @@ class Ros2Node:
             att = attachment(p.seq, source_timestamp_ns, p.gid, self.style)
         p.pub.put(payload, attachment=att)
         p.seq += 1
-        self.published[name] += 1
 
     def close(self) -> None:
         """Undeclare publishers and tokens (idempotent)."""
