@@ -108,12 +108,20 @@ def test_replay_with_the_recorded_configuration_is_exact(recorded) -> None:
     assert [_pose_fields(s) for s in again.solutions] == [_pose_fields(s) for s in got.solutions]
 
 
-def test_recorded_configuration_and_calibration_are_the_effective_ones(recorded) -> None:
-    path, _ = recorded
+def test_recorded_configuration_and_calibration_are_the_effective_ones(tmp_path) -> None:
+    hard = np.array([7.25, -4.5, 11.125])
+    soft = np.array([[0.97, -0.02, 0.01], [-0.02, 1.04, -0.015], [0.01, -0.015, 0.99]])
+    want = config.with_calibration(config.load(CONFIG), hard, soft)
+    path = tmp_path / "cal.mcap"
+    sink = RecorderSink(RecordConfig(path=str(path)), want, prefix="p",
+                        imu_period_s=PERIOD_S, calibration_source="test")  # fmt: skip
+    Pipeline(None, sink, imu_period_s=PERIOD_S).feed(read_sensor_samples(SENSORS))
+    sink.close()
     rec = mcapfile.read(path)
-    cfg, want = recorded_config(rec), config.load(CONFIG)
-    assert config.to_document(cfg)["attitude"] == config.to_document(want)["attitude"]
-    np.testing.assert_array_equal(cfg.navigation.mag_soft_iron, want.navigation.mag_soft_iron)
+    cfg = recorded_config(rec)
+    assert config.to_document(cfg) == config.to_document(want)
+    np.testing.assert_array_equal(cfg.navigation.mag_hard_iron_uT, hard)
+    np.testing.assert_array_equal(cfg.navigation.mag_soft_iron, soft)
     assert rec.calibration["source"] == "test"
 
 
@@ -136,18 +144,42 @@ def test_cli_replay_and_export_read_mcap(recorded, tmp_path, capsys) -> None:
     np.testing.assert_array_equal(recorded_poses.q_nb, table.q_nb)
 
 
-def test_calibrate_reads_mcap(recorded, tmp_path, capsys) -> None:
-    path, got = recorded
+def test_calibrate_reads_mcap(tmp_path, capsys) -> None:
+    """A simulated tumble recorded to MCAP calibrates to the simulated magnetometer's own
+    hard and soft iron."""
+    import io
+
+    from sinsd.config import SimConfig
+    from sinsd.daemon.factory import SimFactory
+    from sinsd.daemon.simulate import simulate_to_csv
+
+    csv_text = io.StringIO()
+    simulate_to_csv("tumble", 60.0, csv_text, seed=0, imu_rate_hz=100.0)
+    csv_path = tmp_path / "tumble.csv"
+    csv_path.write_text(csv_text.getvalue(), encoding="utf-8")
+    path = tmp_path / "tumble.mcap"
+    sink = RecorderSink(RecordConfig(path=str(path)), config.load(None), prefix="p",
+                        imu_period_s=0.01, calibration_source="none")  # fmt: skip
+    Pipeline(None, sink, imu_period_s=0.01).feed(read_sensor_samples(csv_path))
+    sink.close()
     out = tmp_path / "magcal.toml"
-    code = main(["calibrate", str(path), "--out", str(out)])
-    n_mag = sum(isinstance(s, MagSample) for s in got.samples)
-    report = capsys.readouterr()
-    if code == 0:
-        assert f"samples            {n_mag}" in report.out
-        assert out.exists()
-    else:  # a chair run covers few directions: refused with the reason, nothing written
-        assert "calibration refused" in report.err
-        assert not out.exists()
+    assert main(["calibrate", str(path), "--out", str(out)]) == 0
+    n_mag = sum(r.mag_s_uT is not None for r in read_sensor_csv(csv_path))
+    assert f"samples            {n_mag}" in capsys.readouterr().out
+    got = config.load_magcal(out)
+    soft, hard = SimFactory(SimConfig(scenario="tumble", seed=0), realtime=False).ideal_calibration
+    np.testing.assert_allclose(got.hard_iron_uT, hard, atol=0.3)
+    # The fit's scale is its own (radius); its shape is the simulated one.
+    np.testing.assert_allclose(got.soft_iron / np.cbrt(np.linalg.det(got.soft_iron)),
+                               soft / np.cbrt(np.linalg.det(soft)), atol=0.01)  # fmt: skip
+
+
+def test_a_chair_recording_is_refused_for_calibration(recorded, tmp_path, capsys) -> None:
+    """A chair run covers few directions: refused with the reason, nothing written."""
+    out = tmp_path / "magcal.toml"
+    assert main(["calibrate", str(recorded[0]), "--out", str(out)]) == 2
+    assert "calibration refused" in capsys.readouterr().err
+    assert not out.exists()
 
 
 def _decoder():

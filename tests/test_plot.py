@@ -62,8 +62,16 @@ def test_plot_writes_the_three_figures_of_a_pose_csv(tmp_path, capsys):
 def test_plot_of_a_recording_draws_the_motion_before_the_rules(tmp_path):
     from test_mcap import _record
 
+    from sinsd.cli import _track_from_mcap
+
     path = tmp_path / "run.mcap"
-    _record(path)
+    got, _ = _record(path)
+    track = _track_from_mcap(str(path))
+    a, v = motion_before_rules(track, int(NavFlags.AT_REST))
+    assert a is not None and v is not None  # the raw force is there: the grey curves
+    assert len(track.t_s) == len(got.solutions)
+    # At the recording's first rest the force less gravity is the accelerometer's noise.
+    assert np.abs(a[:50]).max() < 0.5
     assert main(["plot", str(path)]) == 0  # beside the input
     assert (tmp_path / "run-motion.png").read_bytes()[:8] == PNG
 
