@@ -581,7 +581,7 @@ def cmd_record(args: argparse.Namespace) -> int:
         duration_s=args.duration,
         stop=stop,
         fetch=fetch,
-        compression=args.compression,
+        **({"compression": args.compression} if args.compression else {}),
         ros_messages=not args.no_ros_messages,
         on_progress=progress if sys.stderr.isatty() else None,
     )
@@ -1014,7 +1014,8 @@ def build_parser() -> argparse.ArgumentParser:
     client_options(rc)
     rc.add_argument("--out", required=True, help="MCAP file to write")
     rc.add_argument("--duration", type=float, metavar="S", help="stop after S seconds")
-    rc.add_argument("--compression", choices=("zstd", "lz4", "none"), default="zstd")
+    rc.add_argument("--compression", choices=("zstd", "lz4", "none"),
+                    help="chunk compression (default: as [record] compression)")  # fmt: skip
     rc.add_argument(
         "--no-ros-messages",
         action="store_true",

@@ -82,8 +82,8 @@ class RecordingReadError(RecordingError):
 class McapWriter:
     """Writes one MCAP recording; see the module's docstring for its channels.
 
-    ``view`` gives the standard ROS messages (None leaves them out). Times are
-    CLOCK_MONOTONIC ns plus ``wall_offset_ns`` for the wall clock.
+    ``view`` gives the standard ROS messages (None leaves them out); ``compression`` and
+    ``flush_period_s`` as in ``[record]`` (``sinsd.config.RecordConfig``, their defaults).
     """
 
     def __init__(
@@ -93,8 +93,8 @@ class McapWriter:
         nav_frame: str,
         view: rosmsg.RosView | None,
         metadata: Mapping[str, Mapping[str, str]],
-        compression: str = "zstd",
-        flush_period_s: float = 1.0,
+        compression: str,
+        flush_period_s: float,
         chunk_size: int = 1 << 20,
     ) -> None:
         if compression not in COMPRESSIONS:

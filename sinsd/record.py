@@ -390,6 +390,9 @@ class ZenohRecording:
         self.config_note = ""
 
 
+_RECORD_DEFAULTS = RecordConfig()
+"""``[record]``'s defaults, which ``sinsd record`` uses too."""
+
 _MATCH_WINDOW = 64
 """IMU samples remembered for the poses that arrive after them, and poses kept waiting."""
 
@@ -402,8 +405,8 @@ def record_zenoh(
     duration_s: float | None,
     stop: threading.Event | None = None,
     fetch: Callable[[str], Any] | None = None,
-    compression: str = "zstd",
-    flush_period_s: float = 1.0,
+    compression: str = _RECORD_DEFAULTS.compression,
+    flush_period_s: float = _RECORD_DEFAULTS.flush_period_s,
     ros_messages: bool = True,
     on_progress: Callable[[ZenohRecording], None] | None = None,
 ) -> ZenohRecording:

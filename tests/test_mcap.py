@@ -28,6 +28,14 @@ DATA = Path(__file__).resolve().parent / "data"
 SENSORS = DATA / "golden_sensors.csv"
 CONFIG = DATA / "golden.toml"
 PERIOD_S = 0.01  # golden_sensors.csv is 100 Hz
+WRITER = {"compression": RecordConfig().compression, "flush_period_s": 1.0}
+
+
+def test_the_writers_compressions_are_the_configurations():
+    from sinsd.params import specs
+
+    [choices] = [s.choices for f, s, _ in specs(RecordConfig) if f.name == "compression"]
+    assert set(choices) == set(mcapfile.COMPRESSIONS)
 
 
 class Collect:
@@ -260,7 +268,7 @@ def test_a_killed_recorder_loses_at_most_the_last_flush_period(tmp_path) -> None
         import os, signal
         from sinsd import mcapfile
         w = mcapfile.McapWriter({str(out)!r}, nav_frame="enu", view=None, metadata={{}},
-                                flush_period_s=0.5)
+                                compression="zstd", flush_period_s=0.5)
         for k in range(1000):  # 10 s at 100 Hz
             t = k * 10_000_000
             w.imu_raw(k, t, t, (0.0, 0.0, 0.0), (0.0, 0.0, 9.8), 25.0, 0)
@@ -348,7 +356,7 @@ def test_bad_files_get_errors_naming_them(tmp_path, capsys) -> None:
     with pytest.raises(mcapfile.RecordingReadError, match=r"missing\.mcap: cannot read"):
         mcapfile.read(tmp_path / "missing.mcap")
     empty = tmp_path / "empty.mcap"
-    w = mcapfile.McapWriter(empty, nav_frame="enu", view=None, metadata={})
+    w = mcapfile.McapWriter(empty, nav_frame="enu", view=None, metadata={}, **WRITER)
     w.close()
     with pytest.raises(mcapfile.RecordingReadError, match="no sinsd_msgs/msg/ImuRaw"):
         mcapfile.read(empty)
@@ -361,7 +369,7 @@ def test_bad_files_get_errors_naming_them(tmp_path, capsys) -> None:
 
 def test_a_recording_without_configuration_needs_config(tmp_path, capsys) -> None:
     path = tmp_path / "bare.mcap"
-    w = mcapfile.McapWriter(path, nav_frame="enu", view=None, metadata={})
+    w = mcapfile.McapWriter(path, nav_frame="enu", view=None, metadata={}, **WRITER)
     for k, s in enumerate(read_sensor_samples(SENSORS)):
         if isinstance(s, ImuSample):
             w.imu_raw(k, s.t_ns, s.t_ns, s.omega_s_rad_s, s.f_s_m_s2, s.temp_c, 0)
