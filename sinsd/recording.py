@@ -71,6 +71,10 @@ _DECIMAL = re.compile(r"^\s*(-?)(\d+)(?:\.(\d{0,9})\d*)?\s*$")
 
 def _seconds_to_ns(text: str, t_s: float) -> int:
     """Exact ns from a plain decimal (what sinsd writes), else the float rounded."""
+    whole, dot, frac = text.partition(".")
+    if dot and len(frac) == 9 and text.isascii() and whole.isdigit() and frac.isdigit():
+        # (sinsd's own nine decimals)
+        return int(whole) * 1_000_000_000 + int(frac)
     m = _DECIMAL.match(text)
     if m is None:
         return round(t_s * 1e9)
@@ -112,6 +116,24 @@ def format_t_s(t_ns: int) -> str:
 def _parse_group(
     fields: list[str], where: str, names: tuple[str, ...]
 ) -> tuple[float, float, float] | None:
+    a, b, c = fields
+    if a == b == c == "":
+        return None
+    try:
+        x, y, z = float(a), float(b), float(c)
+    except ValueError:
+        pass  # (a blank or a word: named below)
+    else:
+        t = x + y + z
+        if t - t == 0.0:  # all finite (an inf or a NaN makes it NaN)
+            return x, y, z
+    return _parse_group_checked(fields, where, names)
+
+
+def _parse_group_checked(
+    fields: list[str], where: str, names: tuple[str, ...]
+) -> tuple[float, float, float] | None:
+    """``_parse_group`` field by field, for the error that names the bad one."""
     empty = [f.strip() == "" for f in fields]
     if all(empty):
         return None
@@ -342,11 +364,10 @@ class PoseCsvWriter:
         fh.write(",".join(POSE_HEADER + POSE_EXTRA) + "\n")
 
     def write(self, sol: NavSolution) -> None:
-        a = sol.att_var_rad2
-        self._fh.write(
-            f"{_pose_fields(sol.t_ns, sol.q_nb, sol.p_n_m, sol.v_n_m_s)},"
-            f"{int(sol.flags)},{a[0]:.6g},{a[1]:.6g},{a[2]:.6g}\n"
-        )
+        # Python floats format faster than numpy scalars.
+        a = sol.att_var_rad2.tolist()
+        head = _pose_fields(sol.t_ns, sol.q_nb.tolist(), sol.p_n_m.tolist(), sol.v_n_m_s.tolist())
+        self._fh.write(f"{head},{int(sol.flags)},{a[0]:.6g},{a[1]:.6g},{a[2]:.6g}\n")
 
 
 class TruthCsvWriter:
