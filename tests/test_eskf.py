@@ -58,9 +58,10 @@ def _filter(seed: int = 0, **params) -> ErrorStateFilter:
 
 
 def _clone(f: ErrorStateFilter) -> ErrorStateFilter:
-    """A deep copy; deepcopy turns the Cᵀ view into a copy, so it is bound again."""
+    """A deep copy; deepcopy turns the views of C into copies, so they are bound again."""
     g = copy.deepcopy(f)
     g._Ct = g._C.T
+    g._C_flat = g._C.reshape(-1)
     return g
 
 
@@ -683,3 +684,44 @@ def test_every_sample_is_a_filter_step_by_default_even_with_jittered_stamps():
         aligned += bool(nav.step_imu(synthetic.imu_sample(s, k)).flags & NavFlags.ALIGNED)
     assert aligned > 1000
     assert len(props) >= aligned - 1
+
+
+def _reference_strapdown(f: ErrorStateFilter, dt: float, w_m: np.ndarray, f_m: np.ndarray):
+    """One sample of the nominal-state equations, in whole-array numpy from scipy's
+    rotations (the oracle of the filter's scalar integration): returns q, v, p, a_lp and
+    the dynamics term after the sample."""
+    p = f.params
+    w = w_m - f.b_g
+    fm = np.array(f_m, dtype=float)
+    if p.imu_internal_rate_hz is not None and dt > 1.0 / p.imu_internal_rate_hz:
+        fm = fm - 0.5 * (dt - 1.0 / p.imu_internal_rate_hz) * np.cross(w, fm)
+    fb = fm - f.b_a
+    r = Rotation.from_quat(f.q_nb, scalar_first=True) * Rotation.from_rotvec(w * dt)
+    q = r.as_quat(scalar_first=True)
+    q = q if np.dot(q, f.q_nb) >= 0 else -q
+    a = r.apply(fb) - f.u_n
+    v = f.v_n + 0.5 * dt * (f.a_n + a)
+    pos = f.p_n + 0.5 * dt * (f.v_n + v)
+    alpha = min(dt / p.rest_acc_tau_s, 1.0)
+    a_lp = f._a_lp + alpha * (a - f._a_lp)
+    dn = np.linalg.norm(fb) - f.g
+    lp = min(dt / p.acc_dyn_tau_s, 1.0)
+    dyn2 = f._dyn2 + lp * (p.acc_dyn_weight * dn * dn - f._dyn2)
+    return q, v, pos, a_lp, dyn2
+
+
+@pytest.mark.parametrize(("dt", "internal_hz"), [(0.0005, 2000.0), (0.01, 2000.0), (0.005, None)])
+def test_the_scalar_integration_is_the_strapdown_equations(dt, internal_hz):
+    """Random rates (up to 5 rad/s) and specific forces, one sample at a time: the
+    filter's hand-unrolled integration against the same equations in numpy and scipy."""
+    f = _filter(5, imu_internal_rate_hz=internal_hz)
+    rng = np.random.default_rng(1)
+    for _ in range(200):
+        w = rng.normal(0.0, 2.0, 3)
+        fm = f.u_n @ quat.to_dcm(f.q_nb) + rng.normal(0.0, 1.0, 3)
+        want = _reference_strapdown(f, dt, w, fm)
+        f.integrate(dt, w, fm)
+        for got, ref in zip((f.q_nb, f.v_n, f.p_n, f._a_lp, f._dyn2), want, strict=True):
+            np.testing.assert_allclose(got, ref, rtol=1e-12, atol=1e-12)
+        if f.due():
+            f.propagate()

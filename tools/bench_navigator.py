@@ -84,15 +84,17 @@ def main(argv: list[str] | None = None) -> int:
     else:
         for r in alloc_rows:
             _feed(pipeline, r)
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     for r in timed:
         _feed(pipeline, r)
-    elapsed = time.perf_counter() - t0
+    elapsed, cpu = time.perf_counter() - t0, time.process_time() - c0
     per_step_us = elapsed / len(timed) * 1e6
     load = per_step_us * 1e-6 * args.rate_hz
+    # CPU time as well: on a loaded machine it is the steadier of the two.
     print(
         f"navigator: {len(timed)} steps at {args.rate_hz:g} Hz, {per_step_us:.1f} µs/step "
-        f"({100 * load:.0f} % of one core at that rate), array allocations/step {allocs}"
+        f"({cpu / len(timed) * 1e6:.1f} µs CPU; {100 * load:.0f} % of one core at that rate), "
+        f"array allocations/step {allocs}"
     )
     return 0
 

@@ -35,6 +35,7 @@ long while it still carries information. Nothing is allocated per step.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 from statistics import NormalDist
 
@@ -336,6 +337,19 @@ def _skew(v: np.ndarray, out: np.ndarray) -> None:
     out[2, 0], out[2, 1] = -y, x
 
 
+def _dcm_into(w: float, x: float, y: float, z: float, out: np.ndarray) -> None:
+    """quat.to_dcm of the unit quaternion (w, x, y, z) into a flat 9-element ``out``."""
+    out[0] = 1.0 - 2.0 * (y * y + z * z)
+    out[1] = 2.0 * (x * y - w * z)
+    out[2] = 2.0 * (x * z + w * y)
+    out[3] = 2.0 * (x * y + w * z)
+    out[4] = 1.0 - 2.0 * (x * x + z * z)
+    out[5] = 2.0 * (y * z - w * x)
+    out[6] = 2.0 * (x * z - w * y)
+    out[7] = 2.0 * (y * z + w * x)
+    out[8] = 1.0 - 2.0 * (x * x + y * y)
+
+
 def _colored(sigma2: float, tau_s: float, dt_s: float) -> float:
     """Per-sample variance equivalent to a disturbance of variance ``sigma2`` correlated
     over ``tau_s``, measured every ``dt_s``: worth the same per second at every rate, and
@@ -363,9 +377,13 @@ class _Meas:
 
     def diagonal_R(self, r: float) -> None:
         """R = r·I."""
-        self.R.fill(0.0)
-        for i in range(self.m):
-            self.R[i, i] = r
+        R = self.R
+        R.fill(0.0)
+        if self.m == 3:
+            R[0, 0] = R[1, 1] = R[2, 2] = r
+        else:
+            for i in range(self.m):
+                R[i, i] = r
 
     @classmethod
     def selecting(cls, slots: slice) -> _Meas:
@@ -464,31 +482,41 @@ class ErrorStateFilter:
         self._tmp = np.zeros((N_ERR, N_ERR))
         self._C = np.eye(3)
         self._Ct = self._C.T
+        self._C_flat = self._C.reshape(-1)
+        """C row-major, a view: nine element writes beat quat.to_dcm's."""
         self._Cf = np.zeros(3)
-        self._Cf_sum = np.zeros(3)
+        self._Cf_last = (0.0, 0.0, 0.0)
+        """C f̂ of the last sample integrated, nav axes, m/s²."""
+        self._f_m_last = (0.0, 0.0, 0.0)
+        """Its measured specific force, turned to the sample's end, body axes, m/s²."""
+        self._Cf_sum = [0.0, 0.0, 0.0]
         """∫ C f̂ dt since the last propagation, m/s."""
         self._Cf_mean = np.zeros(3)
         self._dt_sum = 0.0
         """Time integrated since the last propagation, s."""
         self._n_sum = 0
         """Samples integrated since then."""
-        self._w_sum = np.zeros(3)
+        self._w_sum = [0.0, 0.0, 0.0]
         """∫ ω_m dt since then (measured rate), rad."""
         self.omega_mean_m_b = np.zeros(3)
         """Mean measured rate over the last filter interval, body axes, rad/s."""
         self._dt_sample = 0.0
         """The last sample's period, s (what the per-sample low-passes run at)."""
-        self._w_last = np.zeros(3)
+        self._w_last = (0.0, 0.0, 0.0)
+        self._u_f = (0.0, 0.0, 1.0)
+        self._up_f = (0.0, 0.0, 1.0)
+        """u_n and up_n as floats, for the per-sample integration."""
+        self._excess_P = 0.0
+        """What tilt and accelerometer-bias variance make of |a_lp,h|², m²/s⁴."""
+        self._excess_P_stale = True
+        """Whether P has changed since ``_excess_P`` was taken from it."""
         self._r_acc_step = 0.0
         self._r_gyro_step = 0.0
         self._samples_per_step = 1
         """White-noise variances of the interval means the measurements use."""
-        self._a_prev = np.zeros(3)
-        self._v_prev = np.zeros(3)
-        self._p_prev = np.zeros(3)
+        self._p_prev = (0.0, 0.0, 0.0)
         self._dq = np.zeros(4)
         self._qt = np.zeros(4)
-        self._w = np.zeros(3)
         self._f = np.zeros(3)
         """This step's bias-corrected specific force f̂, body axes."""
         self._f_m = np.zeros(3)
@@ -541,10 +569,11 @@ class ErrorStateFilter:
         f_norm = float(np.linalg.norm(f_rest_b))
         self.g = p.gravity_m_s2 if p.gravity_m_s2 is not None else f_norm
         np.multiply(self.up_n, self.g, out=self.u_n)
+        self._u_f = tuple(self.u_n.tolist())
+        self._up_f = tuple(self.up_n.tolist())
         self.north_n[:] = north_n
         self._relearn_field = False
-        self._Cf_sum.fill(0.0)
-        self._w_sum.fill(0.0)
+        self._clear_sums()
         self._dt_sum = 0.0
         self._n_sum = 0
         self.v_n.fill(0.0)
@@ -552,8 +581,8 @@ class ErrorStateFilter:
         self.b_g[:] = gyro_bias_b
         self.b_a.fill(0.0)
         self.a_n.fill(0.0)
-        self._a_prev.fill(0.0)
         self._a_lp.fill(0.0)
+        self._excess_P_stale = True
         self._dyn2 = 0.0
         self._excess_s = 0.0
         self._refused_s = 0.0
@@ -597,81 +626,136 @@ class ErrorStateFilter:
         self.integrate(dt_s, omega_m_b, f_m_b)
         self.propagate()
 
-    def integrate(self, dt_s: float, omega_m_b: np.ndarray, f_m_b: np.ndarray) -> None:
-        """Integrate one IMU sample (mean rate and specific force over ``dt_s``) into the
-        nominal state; the covariance follows at :meth:`propagate`."""
-        w, f, C = self._w, self._f, self._C
-        np.subtract(omega_m_b, self.b_g, out=self.omega_b)
-        fm = self._f_m
-        fm[:] = f_m_b
-        if self._f_int_period_s is not None and dt_s > self._f_int_period_s:
+    def integrate(self, dt_s: float, omega_m_b: Sequence[float], f_m_b: Sequence[float]) -> None:
+        """Integrate one IMU sample (mean rate and specific force over ``dt_s``, body
+        axes, rad/s and m/s²) into the nominal state; the covariance follows at
+        :meth:`propagate`."""
+        # Scalar arithmetic: on 3-vectors a numpy call costs more than its flops.
+        p = self.params
+        if isinstance(omega_m_b, np.ndarray):
+            omega_m_b, f_m_b = omega_m_b.tolist(), f_m_b.tolist()
+        wx, wy, wz = omega_m_b
+        bx, by, bz = self.b_g.tolist()
+        ox, oy, oz = wx - bx, wy - by, wz - bz
+        om = self.omega_b
+        om[0], om[1], om[2] = ox, oy, oz
+        fx, fy, fz = f_m_b
+        fip = self._f_int_period_s
+        if fip is not None and dt_s > fip:
             # A mean over the period is the specific force of its middle: turned to its
             # end, f − τ ω × f with τ the centroid's lag (at 100 Hz, 0.3° at 1 rad/s).
-            tau = 0.5 * (dt_s - self._f_int_period_s)
-            wx, wy, wz = float(self.omega_b[0]), float(self.omega_b[1]), float(self.omega_b[2])
-            fx, fy, fz = float(fm[0]), float(fm[1]), float(fm[2])
-            fm[0] = fx - tau * (wy * fz - wz * fy)
-            fm[1] = fy - tau * (wz * fx - wx * fz)
-            fm[2] = fz - tau * (wx * fy - wy * fx)
-        np.subtract(fm, self.b_a, out=f)
-        k = self._k
-        k[()] = dt_s
-        np.multiply(self.omega_b, k, out=w)
-        self._exp(w, self._dq)
-        quat.mul(self.q_nb, self._dq, out=self._qt)
-        quat.normalize(self._qt, out=self.q_nb)
-        quat.to_dcm(self.q_nb, out=C)
-        np.matmul(C, f, out=self._Cf)
-        a = self.a_n
-        self._a_prev[:] = a
-        np.subtract(self._Cf, self.u_n, out=a)
+            tau = 0.5 * (dt_s - fip)
+            fx, fy, fz = (
+                fx - tau * (oy * fz - oz * fy),
+                fy - tau * (oz * fx - ox * fz),
+                fz - tau * (ox * fy - oy * fx),
+            )
+        self._f_m_last = (fx, fy, fz)
+        bx, by, bz = self.b_a.tolist()
+        fx, fy, fz = fx - bx, fy - by, fz - bz
+        # q ← q ⊗ exp(ω dt), renormalised.
+        x, y, z = ox * dt_s, oy * dt_s, oz * dt_s
+        a2 = x * x + y * y + z * z
+        if a2 < 1e-12:
+            d0, d1, d2, d3 = 1.0, 0.5 * x, 0.5 * y, 0.5 * z
+            k = 1.0 / math.sqrt(1.0 + 0.25 * a2)
+            d0, d1, d2, d3 = k, d1 * k, d2 * k, d3 * k
+        else:
+            a = math.sqrt(a2)
+            h = math.sin(0.5 * a) / a
+            d0, d1, d2, d3 = math.cos(0.5 * a), h * x, h * y, h * z
+        q = self.q_nb
+        q0, q1, q2, q3 = q.tolist()
+        n0 = q0 * d0 - q1 * d1 - q2 * d2 - q3 * d3
+        n1 = q0 * d1 + q1 * d0 + q2 * d3 - q3 * d2
+        n2 = q0 * d2 - q1 * d3 + q2 * d0 + q3 * d1
+        n3 = q0 * d3 + q1 * d2 - q2 * d1 + q3 * d0
+        k = 1.0 / math.sqrt(n0 * n0 + n1 * n1 + n2 * n2 + n3 * n3)
+        q0, q1, q2, q3 = n0 * k, n1 * k, n2 * k, n3 * k
+        q[0], q[1], q[2], q[3] = q0, q1, q2, q3
+        # C f, C the DCM of q (quat.to_dcm).
+        cx = (
+            (1.0 - 2.0 * (q2 * q2 + q3 * q3)) * fx
+            + 2.0 * (q1 * q2 - q0 * q3) * fy
+            + 2.0 * (q1 * q3 + q0 * q2) * fz
+        )
+        cy = (
+            2.0 * (q1 * q2 + q0 * q3) * fx
+            + (1.0 - 2.0 * (q1 * q1 + q3 * q3)) * fy
+            + 2.0 * (q2 * q3 - q0 * q1) * fz
+        )
+        cz = (
+            2.0 * (q1 * q3 - q0 * q2) * fx
+            + 2.0 * (q2 * q3 + q0 * q1) * fy
+            + (1.0 - 2.0 * (q1 * q1 + q2 * q2)) * fz
+        )
+        self._Cf_last = (cx, cy, cz)
+        ux, uy, uz = self._u_f
+        ax, ay, az = cx - ux, cy - uy, cz - uz
+        an = self.a_n
+        px, py, pz = an.tolist()
+        an[0], an[1], an[2] = ax, ay, az
         # Trapezoid: v += ½(a_prev + a)·dt, p += ½(v_prev + v)·dt.
-        self._v_prev[:] = self.v_n
-        self._p_prev[:] = self.p_n
-        k[()] = 0.5 * dt_s
-        np.add(self._a_prev, a, out=self._h3)
-        np.multiply(self._h3, k, out=self._h3)
-        self.v_n += self._h3
-        np.add(self._v_prev, self.v_n, out=self._h3)
-        np.multiply(self._h3, k, out=self._h3)
-        self.p_n += self._h3
+        h = 0.5 * dt_s
+        v = self.v_n
+        vx0, vy0, vz0 = v.tolist()
+        vx, vy, vz = vx0 + h * (px + ax), vy0 + h * (py + ay), vz0 + h * (pz + az)
+        v[0], v[1], v[2] = vx, vy, vz
+        pos = self.p_n
+        px, py, pz = pos.tolist()
+        self._p_prev = (px, py, pz)
+        pos[0], pos[1], pos[2] = px + h * (vx0 + vx), py + h * (vy0 + vy), pz + h * (vz0 + vz)
         # Dynamics seen, from what tilt cannot fake: | |f| − g |, the vertical part of
         # the linear acceleration, weighted and low-passed over the disturbance's
         # correlation time.
-        lp = min(dt_s / self.params.acc_dyn_tau_s, 1.0)
-        dn = math.sqrt(_dot(f, f)) - self.g
-        self._dyn2 += lp * (self.params.acc_dyn_weight * dn * dn - self._dyn2)
-        alpha = min(dt_s / self.params.rest_acc_tau_s, 1.0)
-        self._k[()] = alpha
-        np.subtract(a, self._a_lp, out=self._h3)
-        np.multiply(self._h3, self._k, out=self._h3)
-        self._a_lp += self._h3
+        lp = min(dt_s / p.acc_dyn_tau_s, 1.0)
+        dn = math.sqrt(fx * fx + fy * fy + fz * fz) - self.g
+        self._dyn2 += lp * (p.acc_dyn_weight * dn * dn - self._dyn2)
+        alpha = min(dt_s / p.rest_acc_tau_s, 1.0)
+        al = self._a_lp
+        lx, ly, lz = al.tolist()
+        lx, ly, lz = lx + alpha * (ax - lx), ly + alpha * (ay - ly), lz + alpha * (az - lz)
+        al[0], al[1], al[2] = lx, ly, lz
         # A horizontal acceleration the state cannot explain (a braking, a push, a turn's
         # centripetal part) looks like tilt to the gravity measurement: its excess over
         # what tilt, bias and noise make of the low-passed acceleration joins the
         # dynamics at once and leaves with their correlation time.
-        weight = self.params.acc_excess_weight
+        weight = p.acc_excess_weight
         if weight > 0.0:
-            excess = self._horizontal_excess(alpha)
+            if self._excess_P_stale:
+                self._excess_P = self._excess_expected_P()
+                self._excess_P_stale = False
+            ux, uy, uz = self._up_f
+            a_up = lx * ux + ly * uy + lz * uz
+            excess = (
+                lx * lx
+                + ly * ly
+                + lz * lz
+                - a_up * a_up
+                - self._excess_P
+                - 2.0 * self._r_acc * alpha / (2.0 - alpha)
+            )
             # A vehicle's acceleration ends; a tilt error beyond its variance does not:
             # an excess that lasts fades out over acc_excess_max_s, the gravity then
             # corrects what it is.
             self._excess_s = self._excess_s + dt_s if excess > 0.0 else 0.0
-            fade = 1.0 - self._excess_s / self.params.acc_excess_max_s
+            fade = 1.0 - self._excess_s / p.acc_excess_max_s
             excess *= weight * fade
             if excess > self._dyn2:
                 self._dyn2 = excess
         # The covariance waits for the filter step (propagate()); what it and the
         # measurements need of the samples in between is their means.
-        k[()] = dt_s
-        np.multiply(self._Cf, k, out=self._h3)
-        self._Cf_sum += self._h3
-        np.multiply(omega_m_b, k, out=self._h3)
-        self._w_sum += self._h3
+        cs, ws = self._Cf_sum, self._w_sum
+        cs[0] += cx * dt_s
+        cs[1] += cy * dt_s
+        cs[2] += cz * dt_s
+        ws[0] += wx * dt_s
+        ws[1] += wy * dt_s
+        ws[2] += wz * dt_s
+        self._w_last = (wx, wy, wz)
         self._dt_sum += dt_s
         self._n_sum += 1
         self._dt_sample = dt_s
-        self._w_last[:] = omega_m_b
 
     def due(self) -> bool:
         """Whether the sample just integrated ends a filter interval: the samples per
@@ -685,32 +769,40 @@ class ErrorStateFilter:
         T, n = self._dt_sum, self._n_sum
         if T <= 0.0:
             return 0.0
+        _dcm_into(*self.q_nb.tolist(), self._C_flat)
+        self._Cf[:] = self._Cf_last
+        self._f_m[:] = self._f_m_last
+        self._excess_P_stale = True
         if n == 1:  # one sample: its own values, exactly
             self._propagate(T, self._Cf)
             self.omega_mean_m_b[:] = self._w_last
             self._r_acc_step, self._r_gyro_step = self._r_acc, self._r_gyro
         else:
-            self._k[()] = 1.0 / T
-            np.multiply(self._Cf_sum, self._k, out=self._Cf_mean)
-            np.multiply(self._w_sum, self._k, out=self.omega_mean_m_b)
-            self._propagate(T, self._Cf_mean)
+            k = 1.0 / T
+            cs, ws = self._Cf_sum, self._w_sum
+            cm = self._Cf_mean
+            cm[0], cm[1], cm[2] = cs[0] * k, cs[1] * k, cs[2] * k
+            wm = self.omega_mean_m_b
+            wm[0], wm[1], wm[2] = ws[0] * k, ws[1] * k, ws[2] * k
+            self._propagate(T, cm)
             # The measurements take the interval's mean specific force, turned to its end
             # attitude, and the white noise of a mean of n samples.
-            np.matmul(self._Ct, self._Cf_mean, out=self._h3)
+            np.matmul(self._Ct, cm, out=self._h3)
             np.add(self._h3, self.b_a, out=self._f_m)
             self._r_acc_step, self._r_gyro_step = self._r_acc / n, self._r_gyro / n
-        self._Cf_sum.fill(0.0)
-        self._w_sum.fill(0.0)
-        self._dt_sum = 0.0
-        self._n_sum = 0
+        self._clear_sums()
         return T
 
-    def _horizontal_excess(self, alpha: float) -> float:
-        """|a_lp,h|² minus its expectation from tilt, accelerometer bias and white
-        noise, m²/s⁴ (negative when the acceleration is explained)."""
-        al, up, P = self._a_lp, self.up_n, self.P
-        a_up = _dot(al, up)
-        ah2 = _dot(al, al) - a_up * a_up
+    def _clear_sums(self) -> None:
+        cs, ws = self._Cf_sum, self._w_sum
+        cs[0] = cs[1] = cs[2] = ws[0] = ws[1] = ws[2] = 0.0
+        self._dt_sum = 0.0
+        self._n_sum = 0
+
+    def _excess_expected_P(self) -> float:
+        """What tilt and accelerometer-bias variance make of the low-passed horizontal
+        acceleration's |a_lp,h|², m²/s⁴ (its white-noise part aside)."""
+        up, P = self.up_n, self.P
         th_up = ba_up = 0.0
         tr_th = tr_ba = 0.0
         for i in range(3):
@@ -720,12 +812,7 @@ class ErrorStateFilter:
                 w = float(up[i]) * float(up[j])
                 th_up += w * float(P[i, j])
                 ba_up += w * float(P[12 + i, 12 + j])
-        expected = (
-            self.g * self.g * (tr_th - th_up)
-            + (tr_ba - ba_up)
-            + 2.0 * self._r_acc * alpha / (2.0 - alpha)
-        )
-        return ah2 - expected
+        return self.g * self.g * (tr_th - th_up) + (tr_ba - ba_up)
 
     def _propagate(self, dt_s: float, Cf: np.ndarray) -> None:
         Phi, C = self._Phi, self._C
@@ -737,8 +824,11 @@ class ErrorStateFilter:
         np.multiply(self._sk, k, out=Phi[VEL, TH])
         for i in range(3):
             Phi[6 + i, 3 + i] = dt_s
+        # Φ P Φᵀ, symmetrised (the updates since the last step leave rounding).
         np.matmul(Phi, self.P, out=self._tmp)
         np.matmul(self._tmp, Phi.T, out=self.P)
+        np.add(self.P, self.P.T, out=self._tmp)
+        np.multiply(self._tmp, self._half, out=self.P)
         w2 = _dot(self.omega_b, self.omega_b)
         a2 = _dot(self.a_n, self.a_n)
         qg = (self._q_gyro + self._gyro_err2 * w2) * dt_s
@@ -774,6 +864,7 @@ class ErrorStateFilter:
         (Schmidt): their uncertainty widens the innovation but the measurement does not
         move them, and their own covariance is kept."""
         P = self.P
+        self._excess_P_stale = True
         np.matmul(P, u.H.T, out=u.PHt)
         np.matmul(u.H, u.PHt, out=u.S)
         HPH = u.S
@@ -800,33 +891,56 @@ class ErrorStateFilter:
             u.dx[a].fill(0.0)
             for b in consider:
                 u.KS[a, b].fill(0.0)
-        np.subtract(P, u.KS, out=P)
-        np.add(P, P.T, out=self._tmp)
-        np.multiply(self._tmp, self._half, out=P)
+        np.subtract(P, u.KS, out=P)  # (symmetrised at the next propagation)
         self._inject(u.dx)
         return full
 
     @staticmethod
     def _quad(u: _Meas) -> float:
         """yᵀ S⁻¹ y, with u.ySinv = yᵀ S⁻¹ computed."""
-        return sum(float(u.ySinv[i]) * float(u.y[i]) for i in range(u.m))
+        a, b = u.ySinv.tolist(), u.y.tolist()
+        if u.m == 3:
+            return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+        return sum(x * y for x, y in zip(a, b, strict=True))
 
     def _inject(self, dx: np.ndarray) -> None:
+        (tx, ty, tz, dvx, dvy, dvz, dpx, dpy, dpz, dgx, dgy, dgz, dax, day, daz) = dx.tolist()
         # The low-passed acceleration as the corrected attitude and bias would have
-        # made it: C f turns by δθ × C f.
-        _skew(self._Cf, self._sk)
-        np.matmul(self._sk, dx[TH], out=self._h3)
-        self._a_lp -= self._h3
-        np.matmul(self._C, dx[BA], out=self._h3)
-        self._a_lp -= self._h3
-        self._exp(dx[TH], self._dq)
-        quat.mul(self._dq, self.q_nb, out=self._qt)
-        quat.normalize(self._qt, out=self.q_nb)
-        quat.to_dcm(self.q_nb, out=self._C)
-        self.v_n += dx[VEL]
-        self.p_n += dx[POS]
-        self.b_g += dx[BG]
-        self.b_a += dx[BA]
+        # made it: C f turns by δθ × C f, and C δb_a leaves it.
+        cx, cy, cz = self._Cf.tolist()
+        (c00, c01, c02), (c10, c11, c12), (c20, c21, c22) = self._C.tolist()
+        al = self._a_lp
+        lx, ly, lz = al.tolist()
+        al[0] = lx - (ty * cz - tz * cy) - (c00 * dax + c01 * day + c02 * daz)
+        al[1] = ly - (tz * cx - tx * cz) - (c10 * dax + c11 * day + c12 * daz)
+        al[2] = lz - (tx * cy - ty * cx) - (c20 * dax + c21 * day + c22 * daz)
+        # q ← exp(δθ) ⊗ q, renormalised.
+        a2 = tx * tx + ty * ty + tz * tz
+        if a2 < 1e-12:
+            k = 1.0 / math.sqrt(1.0 + 0.25 * a2)
+            d0, d1, d2, d3 = k, 0.5 * tx * k, 0.5 * ty * k, 0.5 * tz * k
+        else:
+            a = math.sqrt(a2)
+            h = math.sin(0.5 * a) / a
+            d0, d1, d2, d3 = math.cos(0.5 * a), h * tx, h * ty, h * tz
+        q = self.q_nb
+        q0, q1, q2, q3 = q.tolist()
+        n0 = d0 * q0 - d1 * q1 - d2 * q2 - d3 * q3
+        n1 = d0 * q1 + d1 * q0 + d2 * q3 - d3 * q2
+        n2 = d0 * q2 - d1 * q3 + d2 * q0 + d3 * q1
+        n3 = d0 * q3 + d1 * q2 - d2 * q1 + d3 * q0
+        k = 1.0 / math.sqrt(n0 * n0 + n1 * n1 + n2 * n2 + n3 * n3)
+        q0, q1, q2, q3 = n0 * k, n1 * k, n2 * k, n3 * k
+        q[0], q[1], q[2], q[3] = q0, q1, q2, q3
+        _dcm_into(q0, q1, q2, q3, self._C_flat)
+        for x, d0, d1, d2 in (
+            (self.v_n, dvx, dvy, dvz),
+            (self.p_n, dpx, dpy, dpz),
+            (self.b_g, dgx, dgy, dgz),
+            (self.b_a, dax, day, daz),
+        ):
+            x0, x1, x2 = x.tolist()
+            x[0], x[1], x[2] = x0 + d0, x1 + d1, x2 + d2
 
     def gravity_model(self, u: _Meas) -> None:
         """Gravity: f̂ ≈ Cᵀu_n; H = [Cᵀ[u_n]×, 0, 0, 0, I], y = f_m − b̂_a − Cᵀu_n."""
@@ -1039,9 +1153,9 @@ class ErrorStateFilter:
             for i in range(3):
                 P[3 + i, 3 + i] = float(self.v_n[i]) ** 2 + p.zupt_sigma_m_s**2
             self.counters.rest_forced += 1
-        self._refused_s = 0.0
         # Taken, the rest is what is known of the velocity from here on.
         self._proposed = False
+        self._refused_s = 0.0
         self._update(u, None)
         self.counters.zupt += 1
         if not rate_quiet:
@@ -1118,6 +1232,7 @@ class ErrorStateFilter:
         it was before the gap, velocity unknown."""
         self.p_n[:] = self._p_prev
         P = self.P
+        self._excess_P_stale = True
         speed2 = _dot(self.v_n, self.v_n)
         for i in range(3):
             P[6 + i, 6 + i] += (speed2 + P[3 + i, 3 + i]) * gap_s * gap_s

@@ -210,14 +210,17 @@ class Navigator:
         self.ins = ErrorStateFilter(params.eskf)
         """The error-state filter (``filter = "eskf"``)."""
         self._ins_invalid = False
-        self._C_bs_imu = np.array(params.C_bs_imu, dtype=float)
+        self._C_bs_imu = tuple(float(c) for row in params.C_bs_imu for c in row)
+        """C_bs of the IMU, row-major (nine floats: scalar products beat a 3×3 matmul)."""
         self._C_bs_mag = np.array(params.C_bs_mag, dtype=float)
         self._hard_iron = np.array(params.mag_hard_iron_uT, dtype=float)
         self._soft_iron = np.array(params.mag_soft_iron, dtype=float)
         # Per-sample buffers.
-        self._in = np.zeros(3)
         self._omega_b = np.zeros(3)
         self._f_b = np.zeros(3)
+        self._omega_raw_b = (0.0, 0.0, 0.0)
+        self._f_raw_b = (0.0, 0.0, 0.0)
+        """This sample's rate and specific force in body axes, as floats."""
         self._m_tmp = np.zeros(3)
         self._m_cal = np.zeros(3)
         self._m_b = np.zeros(3)
@@ -322,6 +325,7 @@ class Navigator:
         self._align_rest_seen = False
         self._mag_pending = False
         self._det_t_ns = -1
+        self._det_bias_stale = True
         self.dr.reset()
         self.solution.q_nb[:] = quat.IDENTITY
         self.solution.omega_b_rad_s[:] = 0.0
@@ -352,12 +356,21 @@ class Navigator:
         > 0 says samples were lost before this one (flagged MISSED_INPUT).
         """
         t_ns = s.t_ns
-        v = self._in
-        w, f = s.omega_s_rad_s, s.f_s_m_s2
-        v[0], v[1], v[2] = w[0], w[1], w[2]
-        np.matmul(self._C_bs_imu, v, out=self._omega_b)
-        v[0], v[1], v[2] = f[0], f[1], f[2]
-        np.matmul(self._C_bs_imu, v, out=self._f_b)
+        c00, c01, c02, c10, c11, c12, c20, c21, c22 = self._C_bs_imu
+        x, y, z = s.omega_s_rad_s
+        x, y, z = (
+            c00 * x + c01 * y + c02 * z,
+            c10 * x + c11 * y + c12 * z,
+            c20 * x + c21 * y + c22 * z,
+        )
+        self._omega_raw_b = (x, y, z)
+        x, y, z = s.f_s_m_s2
+        x, y, z = (
+            c00 * x + c01 * y + c02 * z,
+            c10 * x + c11 * y + c12 * z,
+            c20 * x + c21 * y + c22 * z,
+        )
+        self._f_raw_b = (x, y, z)
         dt_ns = t_ns - self._t_prev_ns if self._t_prev_ns >= 0 else 0
         self._t_prev_ns = t_ns
         self._missed = s.missed > 0
@@ -371,6 +384,12 @@ class Navigator:
             self._t_prev_ns = t_ns
             dt_ns = 0
             sol.t_ns = t_ns
+        if self._aligned and self._eskf:
+            return self._ins_step(t_ns, dt_ns * 1e-9)
+        # The alignment and the article's filter take the sample as arrays.
+        w, f = self._omega_b, self._f_b
+        w[0], w[1], w[2] = self._omega_raw_b
+        f[0], f[1], f[2] = self._f_raw_b
         if not self._aligned:
             self._align_step(t_ns, dt_ns)
             return sol
@@ -411,7 +430,7 @@ class Navigator:
             if duration_s >= p.align_min_s:
                 self._finish_alignment(duration_s)
                 # The sample that showed motion is navigated, not averaged.
-                self._nav_step(t_ns, dt_ns * 1e-9)
+                (self._ins_step if self._eskf else self._nav_step)(t_ns, dt_ns * 1e-9)
                 return
             self.counters.alignment_restarts += 1
             self._acc_f, self._acc_w, self._acc_m = _Accumulator(), _Accumulator(), _Accumulator()
@@ -655,8 +674,7 @@ class Navigator:
     # -- navigation -------------------------------------------------------------------
 
     def _nav_step(self, t_ns: int, dt_s: float) -> NavSolution:
-        if self._eskf:
-            return self._ins_step(t_ns, dt_s)
+        """One step of the article's attitude filter and dead reckoning."""
         p, c, sol = self.params, self.counters, self.solution
         gating, wahba, filt = self.gating, self.wahba, self.filter
         flags = NavFlags.ALIGNED
@@ -758,27 +776,31 @@ class Navigator:
     def _ins_step(self, t_ns: int, dt_s: float) -> NavSolution:
         """One step of the error-state filter: predict, rest, gravity, field, vehicle."""
         p, c, sol, ins, dr = self.params, self.counters, self.solution, self.ins, self.dr
-        flags = NavFlags.ALIGNED
+        flags = _F_ALIGNED
         if dt_s <= 0.0:
             dt_s = self._nominal_dt_s
         if self._missed:
-            flags |= NavFlags.MISSED_INPUT
+            flags |= _F_MISSED_INPUT
         if self._det_t_ns != t_ns:
             self._det_t_ns = t_ns
-            # The detector turns f back with the filter's bias (sway at the start leaves
-            # the alignment's mean rate off by up to 2 × its amplitude / duration).
-            dr.rest.set_gyro_bias(ins.b_g)
-            dr.detect(t_ns, self._omega_b, self._f_b)
-        ins.integrate(dt_s, self._omega_b, self._f_b)
+            if self._det_bias_stale:
+                # The detector turns f back with the filter's bias (sway at the start
+                # leaves the alignment's mean rate off by up to 2 × its amplitude /
+                # duration); the bias moves at filter steps only.
+                dr.rest.set_gyro_bias(ins.b_g)
+                self._det_bias_stale = False
+            dr.detect(t_ns, self._omega_raw_b, self._f_raw_b)
+        ins.integrate(dt_s, self._omega_raw_b, self._f_raw_b)
         gap = dt_s > p.max_gap_s
         if not (gap or self._missed or ins.due()):
             # Between filter steps: the strapdown's state, the last filter step's flags.
-            quat.positive(ins.q_nb, out=sol.q_nb)
-            sol.omega_b_rad_s[:] = ins.omega_b
-            sol.v_n_m_s[:] = ins.v_n
-            sol.p_n_m[:] = ins.p_n
+            _copy_positive(ins.q_nb, sol.q_nb)
+            _copy3(ins.omega_b, sol.omega_b_rad_s)
+            _copy3(ins.v_n, sol.v_n_m_s)
+            _copy3(ins.p_n, sol.p_n_m)
             sol.flags = self._filter_flags
             return sol
+        self._det_bias_stale = True
         gap_s, dt_s = dt_s, ins.propagate()
         if gap:
             c.gaps_bridged += 1
@@ -797,39 +819,39 @@ class Navigator:
             at_rest = ins.update_rest(ins.omega_mean_m_b, dt_s, dr.at_rest, dr.rest.gyro_ms_rad2_s2)
         self._zupt_prev = at_rest
         if at_rest:
-            flags |= NavFlags.AT_REST | NavFlags.ZUPT
+            flags |= _F_AT_REST | _F_ZUPT
             self._ins_invalid = False
         # The field sample is carried forward with the bias-corrected rate.
         self._omega_b[:] = ins.omega_b
         # A rest that rotates (a sway, a turn about the sensor) holds the velocity, not the
         # level: its gravity is as uncertain as in motion (timing, scale factor).
         if ins.update_gravity(dt_s, at_rest and dr.at_rest):
-            flags |= NavFlags.ACC_USED
+            flags |= _F_ACC_USED
         else:
             c.acc_rejected += 1
-            flags |= NavFlags.ACC_REJECTED | NavFlags.ACC_USED
+            flags |= _F_ACC_REJECTED | _F_ACC_USED
         if self._take_mag(t_ns):
             used = ins.update_mag(t_ns, self._m_b)
             if used >= 0:
                 c.mag_applied += 1
-                flags |= NavFlags.MAG_USED
+                flags |= _F_MAG_USED
             if used <= 0:
                 c.mag_rejected += 1
-                flags |= NavFlags.MAG_REJECTED
+                flags |= _F_MAG_REJECTED
         if t_ns - self._mag_t_ns > self._age_limit_ns and self._mag_enabled:
-            flags |= NavFlags.MAG_STALE
+            flags |= _F_MAG_STALE
         if not at_rest:
             ins.update_constraints(dt_s)
         if self._ins_invalid:
-            flags |= NavFlags.DR_INVALID
+            flags |= _F_DR_INVALID
         quat.positive(ins.q_nb, out=sol.q_nb)
         sol.omega_b_rad_s[:] = ins.omega_b
         ins.attitude_variance_n(sol.att_var_rad2)
         sol.v_n_m_s[:] = ins.v_n
         sol.p_n_m[:] = ins.p_n
         ins.position_variance_n(sol.p_var_m2)
-        sol.flags = flags
-        self._filter_flags = flags & ~NavFlags.MISSED_INPUT
+        sol.flags = NavFlags(flags)
+        self._filter_flags = NavFlags(flags & ~_F_MISSED_INPUT)
         return sol
 
     def _take_mag(self, t_ns: int) -> bool:
@@ -884,3 +906,30 @@ class Navigator:
         dip = self.gating.mag_dip.reference
         self.m_n0 = math.cos(dip) * self._horiz_n - math.sin(dip) * self._up_n
         self.wahba.set_references(self.a_n0, self.m_n0)
+
+
+# The flags as plain ints: IntFlag arithmetic costs a microsecond an operation.
+_F_ACC_REJECTED = int(NavFlags.ACC_REJECTED)
+_F_ACC_USED = int(NavFlags.ACC_USED)
+_F_ALIGNED = int(NavFlags.ALIGNED)
+_F_AT_REST = int(NavFlags.AT_REST)
+_F_DR_INVALID = int(NavFlags.DR_INVALID)
+_F_MAG_REJECTED = int(NavFlags.MAG_REJECTED)
+_F_MAG_STALE = int(NavFlags.MAG_STALE)
+_F_MAG_USED = int(NavFlags.MAG_USED)
+_F_MISSED_INPUT = int(NavFlags.MISSED_INPUT)
+_F_ZUPT = int(NavFlags.ZUPT)
+
+
+def _copy3(src: np.ndarray, dst: np.ndarray) -> None:
+    """dst[:] = src for 3-vectors, without numpy's per-call cost."""
+    x, y, z = src.tolist()
+    dst[0], dst[1], dst[2] = x, y, z
+
+
+def _copy_positive(q: np.ndarray, out: np.ndarray) -> None:
+    """out[:] = q with a non-negative scalar part (quat.positive for one quaternion)."""
+    w, x, y, z = q.tolist()
+    if w < 0.0:
+        w, x, y, z = -w, -x, -y, -z
+    out[0], out[1], out[2], out[3] = w, x, y, z

@@ -45,7 +45,8 @@ from sinsd.conventions import DEG
 from sinsd.params import ParamError, param, validate
 
 _FIELDS = 8
-"""Ring slots per sample: ω (3), |ω|², f − f_ref (3), |f − f_ref|²."""
+"""Ring fields per sample: ω (3), |ω|², f − f_ref (3), |f − f_ref|²."""
+_ZERO_SLOT = (0.0,) * _FIELDS
 
 
 @dataclass(frozen=True, slots=True)
@@ -139,11 +140,13 @@ class StationaryDetector:
         # Sampling jitter may leave the retained samples spanning a little less.
         self._full_ns = round(0.9 * params.window_s * 1e9)
         self._cap = math.ceil(params.window_s * params.max_rate_hz) + 2
-        self._ring = [0.0] * (self._cap * _FIELDS)
-        self._means = [0.0] * (self._cap * 3)
+        self._ring = [_ZERO_SLOT] * self._cap
+        """Per slot: ω (3), |ω|², f − f_ref (3), |f − f_ref|²."""
+        self._means = [(0.0, 0.0, 0.0)] * self._cap
         """Window mean of f − f_ref after each sample, per ring slot."""
         self._t = [0] * self._cap
-        self._sums = [0.0] * _FIELDS
+        self._sums = _ZERO_SLOT
+        """Sums of the ring's fields over the window."""
         self.bias_rad_s = [0.0, 0.0, 0.0]
         """Gyro bias the rotation statistic is taken about, rad/s."""
         self._g_ref = -1.0
@@ -157,7 +160,7 @@ class StationaryDetector:
         """Sum of f − f_ref over the current rest, m/s²."""
         self._q = [1.0, 0.0, 0.0, 0.0]
         """Stabilised: the gyro's rotation since the start, as a quaternion."""
-        self._qs = [0.0] * (self._cap * 4)
+        self._qs = [(1.0, 0.0, 0.0, 0.0)] * self._cap
         """Stabilised: that rotation after each sample, per ring slot."""
         self._t_last = -1
         self.reset()
@@ -167,8 +170,7 @@ class StationaryDetector:
         self._head = 0
         self._n = 0
         self._since_recompute = 0
-        for i in range(_FIELDS):
-            self._sums[i] = 0.0
+        self._sums = _ZERO_SLOT
         self.at_rest = False
         self.still = False
         """No linear motion (a zero velocity), rotation aside; ``at_rest`` unless stabilised."""
@@ -221,51 +223,44 @@ class StationaryDetector:
         fx, fy, fz = float(f_b_m_s2[0]), float(f_b_m_s2[1]), float(f_b_m_s2[2])
         if self.params.stabilised:
             fx, fy, fz = self._stabilise(t_ns, wx, wy, wz, fx, fy, fz)
-        r, s, cap = self._ring, self._sums, self._cap
-        if self._n == 0:
+        ring, ts, cap = self._ring, self._t, self._cap
+        n = self._n
+        if n == 0:
             # Sums of f − f_ref stay near the noise level: no cancellation in the variance.
             self._f_ref[0], self._f_ref[1], self._f_ref[2] = fx, fy, fz
             self._end_rest()
         fr = self._f_ref
         dx, dy, dz = fx - fr[0], fy - fr[1], fz - fr[2]
+        s0, s1, s2, s3, s4, s5, s6, s7 = self._sums
         # Drop samples that left the window, and the oldest one if the ring is full.
-        while self._n > 0:
-            tail = (self._head - self._n) % cap
-            if self._n < cap and t_ns - self._t[tail] <= self._window_ns:
+        head = self._head
+        while n > 0:
+            tail = (head - n) % cap
+            if n < cap and t_ns - ts[tail] <= self._window_ns:
                 break
-            j = tail * _FIELDS
-            s[0] -= r[j]
-            s[1] -= r[j + 1]
-            s[2] -= r[j + 2]
-            s[3] -= r[j + 3]
-            s[4] -= r[j + 4]
-            s[5] -= r[j + 5]
-            s[6] -= r[j + 6]
-            s[7] -= r[j + 7]
-            self._n -= 1
-        j = self._head * _FIELDS
+            a0, a1, a2, a3, a4, a5, a6, a7 = ring[tail]
+            s0 -= a0
+            s1 -= a1
+            s2 -= a2
+            s3 -= a3
+            s4 -= a4
+            s5 -= a5
+            s6 -= a6
+            s7 -= a7
+            n -= 1
         w2 = wx * wx + wy * wy + wz * wz
         d2 = dx * dx + dy * dy + dz * dz
-        r[j], r[j + 1], r[j + 2], r[j + 3] = wx, wy, wz, w2
-        r[j + 4], r[j + 5], r[j + 6], r[j + 7] = dx, dy, dz, d2
-        s[0] += wx
-        s[1] += wy
-        s[2] += wz
-        s[3] += w2
-        s[4] += dx
-        s[5] += dy
-        s[6] += dz
-        s[7] += d2
-        self._t[self._head] = t_ns
-        slot = self._head
-        qs, q = self._qs, self._q
-        qs[4 * slot], qs[4 * slot + 1], qs[4 * slot + 2], qs[4 * slot + 3] = q
-        self._head = (self._head + 1) % cap
-        self._n += 1
+        ring[head] = (wx, wy, wz, w2, dx, dy, dz, d2)
+        self._sums = (s0 + wx, s1 + wy, s2 + wz, s3 + w2, s4 + dx, s5 + dy, s6 + dz, s7 + d2)
+        ts[head] = t_ns
+        slot = head
+        self._qs[slot] = tuple(self._q)
+        self._head = (head + 1) % cap
+        self._n = n + 1
         self._since_recompute += 1
         if self._since_recompute >= cap:
             self._recompute()
-        self._evaluate(t_ns, slot)
+        self._evaluate(t_ns, slot, dx, dy, dz)
         return self.at_rest
 
     def _stabilise(
@@ -306,16 +301,17 @@ class StationaryDetector:
         return True
 
     def _recompute(self) -> None:
-        r, s, cap = self._ring, self._sums, self._cap
-        for i in range(_FIELDS):
-            s[i] = 0.0
+        ring, cap = self._ring, self._cap
+        sums = [0.0] * _FIELDS
         for k in range(self._n):
-            j = ((self._head - 1 - k) % cap) * _FIELDS
+            slot = ring[(self._head - 1 - k) % cap]
             for i in range(_FIELDS):
-                s[i] += r[j + i]
+                sums[i] += slot[i]
+        self._sums = tuple(sums)
         self._since_recompute = 0
 
-    def _evaluate(self, t_ns: int, slot: int) -> None:
+    def _evaluate(self, t_ns: int, slot: int, dx: float, dy: float, dz: float) -> None:
+        """The statistics and the verdict after a sample (``dx, dy, dz``: its f − f_ref)."""
         s, n = self._sums, self._n
         inv = 1.0 / n
         b = self.bias_rad_s
@@ -339,21 +335,29 @@ class StationaryDetector:
             self.acc_norm_dev_m_s2 = 0.0
         oldest_slot = (self._head - n) % self._cap
         full = n >= 2 and t_ns - self._t[oldest_slot] >= self._full_ns
-        means = self._means
-        means[3 * slot], means[3 * slot + 1], means[3 * slot + 2] = mx, my, mz
+        self._means[slot] = (mx, my, mz)
         gt = self.gyro_tol_rad_s if self.at_rest else self.gyro_rest_tol_rad_s
         at = self.acc_tol_m_s2 if self.still else self.acc_rest_tol_m_s2
         gyro_quiet = self.gyro_ms_rad2_s2 <= gt * gt
         quiet = full and self.acc_var_m2_s4 <= at * at and self.acc_norm_dev_m_s2 <= at
         if not self.params.stabilised:
             quiet = quiet and gyro_quiet
-        self._evaluate_still(quiet, inv, mx, my, mz, oldest_slot)
+        self._evaluate_still(quiet, inv, mx, my, mz, oldest_slot, dx, dy, dz)
         self.at_rest = self.still and gyro_quiet
 
     def _evaluate_still(
-        self, quiet: bool, inv: float, mx: float, my: float, mz: float, oldest_slot: int
+        self,
+        quiet: bool,
+        inv: float,
+        mx: float,
+        my: float,
+        mz: float,
+        oldest_slot: int,
+        dx: float,
+        dy: float,
+        dz: float,
     ) -> None:
-        means, s = self._means, self._sums
+        s = self._sums
         if not quiet:
             self.still = False
             self.acc_shift_m_s2 = self.swing_rad = 0.0
@@ -365,8 +369,8 @@ class StationaryDetector:
         se = 3.0 * self._acc_rest_std_m_s2 * math.sqrt(inv)
         if self._rest_n == 0:
             # A rest begins if f has not moved over the last window either.
-            j = 3 * oldest_slot
-            ex, ey, ez = mx - means[j], my - means[j + 1], mz - means[j + 2]
+            ox, oy, oz = self._means[oldest_slot]
+            ex, ey, ez = mx - ox, my - oy, mz - oz
             self.acc_shift_m_s2 = math.sqrt(ex * ex + ey * ey + ez * ez)
             if self.acc_shift_m_s2 > max(p.acc_floor_m_s2, p.enter_factor * se):
                 return
@@ -384,11 +388,9 @@ class StationaryDetector:
             self.swing_rad = 0.0
             self._end_rest()
             return
-        j = ((self._head - 1) % self._cap) * _FIELDS
-        r = self._ring
-        rs[0] += r[j + 4]
-        rs[1] += r[j + 5]
-        rs[2] += r[j + 6]
+        rs[0] += dx
+        rs[1] += dy
+        rs[2] += dz
         self._rest_n += 1
         self.still = True
         self._swing(oldest_slot)
@@ -397,8 +399,7 @@ class StationaryDetector:
         """The rotation angle over the window: 2 asin |vec(q₀⁻¹ q)|, q₀ its oldest
         sample's (a sway turns the body back and forth within its amplitude, a turn on
         by its rate × the window)."""
-        qs, j = self._qs, 4 * oldest_slot
-        a0, a1, a2, a3 = qs[j], qs[j + 1], qs[j + 2], qs[j + 3]
+        a0, a1, a2, a3 = self._qs[oldest_slot]
         b0, b1, b2, b3 = self._q
         x = a0 * b1 - a1 * b0 - a2 * b3 + a3 * b2
         y = a0 * b2 + a1 * b3 - a2 * b0 - a3 * b1
