@@ -725,3 +725,24 @@ def test_the_scalar_integration_is_the_strapdown_equations(dt, internal_hz):
             np.testing.assert_allclose(got, ref, rtol=1e-12, atol=1e-12)
         if f.due():
             f.propagate()
+
+
+def test_a_rest_is_worth_the_same_per_second_at_any_filter_step():
+    """Zero velocity and zero rate for 0.2 s, in steps of 0.5 ms or of 5 ms: what they
+    teach the velocity and the gyro bias depends on the rest's duration, not on how
+    often the filter steps (each step is worth its share of the rest's correlation
+    time)."""
+    after = {}
+    for dt in (0.0005, 0.005):
+        f = _filter(6)
+        f.v_n[:] = 0.0
+        f.P[VEL, :] = f.P[:, VEL] = 0.0
+        f.P[VEL, VEL] = np.eye(3) * 0.01
+        omega = f.b_g.copy()
+        for _ in range(round(0.2 / dt)):
+            assert f.update_rest(omega, dt, rate_quiet=True)
+        after[dt] = (np.diag(f.P)[VEL].mean(), np.diag(f.P)[BG].mean())
+    (v_fast, bg_fast), (v_slow, bg_slow) = after[0.0005], after[0.005]
+    assert v_fast < 0.01 * 0.01  # the rest taught the velocity
+    assert v_fast == pytest.approx(v_slow, rel=0.05)
+    assert bg_fast == pytest.approx(bg_slow, rel=0.05)

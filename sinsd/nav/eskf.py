@@ -218,6 +218,15 @@ class EskfParams:
     zaru_sigma_rad_s: float = param(
         0.1 * DEG, unit="rad/s", gt=0, doc="angular rate at a rest beyond gyro noise, 1σ"
     )
+    rest_tau_s: float = param(
+        0.02,
+        unit="s",
+        gt=0,
+        doc="correlation time of the velocity and angular rate left at a rest (sway, "
+        "vibration): sets what a zero velocity or zero rate is worth per second, the same "
+        "at every filter rate (0.02 against 0.005 and 0.05 on the development seeds, "
+        "chosen in every leave-one-out fold)",
+    )
     planar: bool = param(False, doc="pseudo-measurement: no vertical velocity")
     nonholonomic: bool = param(
         False, doc="pseudo-measurement: no lateral and vertical body velocity (wheels)"
@@ -1118,7 +1127,9 @@ class ErrorStateFilter:
         does at this rest beyond the gyro's noise. Returns whether the rest was taken."""
         p, u = self.params, self._zero_v
         np.negative(self.v_n, out=u.y)
-        u.diagonal_R(p.zupt_sigma_m_s**2)
+        # Tested against one rest velocity's spread; applied at its worth over dt_s.
+        sigma2 = p.zupt_sigma_m_s**2
+        u.diagonal_R(sigma2)
         # A vehicle does not come to rest without changing its speed: until the filter's
         # speed has left the one of the first proposal by more than was known of the
         # velocity there (or for longer than the vehicle glides), the rest is tested
@@ -1136,7 +1147,8 @@ class ErrorStateFilter:
         np.matmul(u.y, self._S_proposal_inv, out=u.ySinv)
         moving = self._quad(u) > self._rest_gate
         accelerating = not moving and self._accelerating()
-        if moving or accelerating:
+        forced = moving or accelerating
+        if forced:
             self.counters.rest_refused += moving
             self.counters.rest_accelerating += accelerating
             # Only a gyro as quiet as the accelerometer makes a long glide implausible.
@@ -1155,6 +1167,8 @@ class ErrorStateFilter:
             self.counters.rest_forced += 1
         # Taken, the rest is what is known of the velocity from here on.
         self._proposed = False
+        if not forced:  # (a forced rest resets the velocity to one rest's spread)
+            u.diagonal_R(_colored(sigma2, p.rest_tau_s, dt_s))
         self._refused_s = 0.0
         self._update(u, None)
         self.counters.zupt += 1
@@ -1163,7 +1177,12 @@ class ErrorStateFilter:
             return True
         w = self._zero_w
         np.subtract(omega_m_b, self.b_g, out=w.y)
-        w.diagonal_R(max(self._r_gyro_step, rate_ms_rad2_s2 / 3.0) + p.zaru_sigma_rad_s**2)
+        # The gyro's white noise (of this step's mean) plus what the rest adds to it: the
+        # detector's rate beyond that noise, and the residual rate; both correlated.
+        excess = max(rate_ms_rad2_s2 / 3.0 - self._r_gyro, 0.0)
+        w.diagonal_R(
+            self._r_gyro_step + _colored(excess + p.zaru_sigma_rad_s**2, p.rest_tau_s, dt_s)
+        )
         self._update(w, self._gate[3])
         return True
 
