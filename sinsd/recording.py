@@ -348,6 +348,11 @@ class SensorCsvSink:
             self._emit()
 
 
+def _floats(x: Sequence[float]) -> Sequence[float]:
+    """An array's values as Python floats (they format faster than numpy scalars)."""
+    return x.tolist() if isinstance(x, np.ndarray) else x
+
+
 def _pose_fields(t_ns: int, q: object, p: object, v: object) -> str:
     """The leading columns shared by the pose and truth CSVs."""
     return (
@@ -364,9 +369,8 @@ class PoseCsvWriter:
         fh.write(",".join(POSE_HEADER + POSE_EXTRA) + "\n")
 
     def write(self, sol: NavSolution) -> None:
-        # Python floats format faster than numpy scalars.
-        a = sol.att_var_rad2.tolist()
-        head = _pose_fields(sol.t_ns, sol.q_nb.tolist(), sol.p_n_m.tolist(), sol.v_n_m_s.tolist())
+        a = _floats(sol.att_var_rad2)
+        head = _pose_fields(sol.t_ns, _floats(sol.q_nb), _floats(sol.p_n_m), _floats(sol.v_n_m_s))
         self._fh.write(f"{head},{int(sol.flags)},{a[0]:.6g},{a[1]:.6g},{a[2]:.6g}\n")
 
 
