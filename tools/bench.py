@@ -7,7 +7,8 @@
 * array allocations per navigator step (numpy's allocator, counted);
 * replay throughput, whole process included: ``sinsd replay`` over a sensor CSV of the
   run against a script running ``ahrs``' EKF over the same CSV (read with ``csv``);
-* with ``--daemon-s S``: ``tools/bench_daemon.py`` at 2000 Hz IMU and 150 Hz field for S
+* with ``--daemon-s S``: ``tools/bench_daemon.py`` at 2000 Hz IMU and 146 Hz field (the
+  RM3100's continuous-mode step nearest 150 Hz at its default cycle count) for S
   seconds (missed samples, edge → subscriber latency, CPU, resident memory).
 
     python tools/bench.py [--rate-hz 2000] [--duration-s 20] [--daemon-s 600]
@@ -229,9 +230,9 @@ def main(argv: list[str] | None = None) -> int:
         a, b = rep["ahrs EKF (script)"], rep["sinsd replay"]
         print(f"\nsinsd replay is {a / b:.2f}× the ahrs EKF's speed")
     if args.daemon_s > 0:
-        print(f"\n## daemon at 2000 Hz IMU, 150 Hz field, {args.daemon_s:g} s\n", flush=True)
+        print(f"\n## daemon at 2000 Hz IMU, 146 Hz field, {args.daemon_s:g} s\n", flush=True)
         subprocess.run([sys.executable, str(ROOT / "tools" / "bench_daemon.py"), "--imu-rate",
-                        "2000", "--mag-rate", "150", "--duration", str(args.daemon_s)],
+                        "2000", "--mag-rate", "146", "--duration", str(args.daemon_s)],
                        check=False)  # fmt: skip
     print(f"\nmachine: {platform.machine()}, {os.cpu_count()} CPUs, Python "
           f"{platform.python_version()}, numpy {np.__version__}")  # fmt: skip

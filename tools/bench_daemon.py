@@ -12,7 +12,8 @@ port, subscribes to its poses in this process, and after a warm-up measures for
   and the daemon's own edge-to-publication and wake-to-publication times;
 * CPU: the daemon's share of one core over the window, split into the sampling loop
   thread, the simulated world's thread (which stands in for the chips and would not
-  exist on hardware), and the rest (Zenoh's threads).
+  exist on hardware), and the rest (Zenoh's threads);
+* the daemon's resident memory at the window's start and end (flat if nothing grows).
 
     python tools/bench_daemon.py --imu-rate 2000 --mag-rate 100 --duration 60
     python tools/bench_daemon.py --imu-rate 2000 1000 500 --duration 30
@@ -58,6 +59,14 @@ def _cpu_s(pid: int, tid: int | None = None) -> float:
     path = f"/proc/{pid}/stat" if tid is None else f"/proc/{pid}/task/{tid}/stat"
     fields = Path(path).read_text().rsplit(")", 1)[1].split()
     return (int(fields[11]) + int(fields[12])) / _CLK_TCK  # utime + stime
+
+
+def _rss_mib(pid: int) -> float:
+    """Resident memory of a process, MiB (/proc/PID/status VmRSS)."""
+    for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+        if line.startswith("VmRSS:"):
+            return int(line.split()[1]) / 1024.0
+    return float("nan")
 
 
 def _machine_busy_s() -> float:
@@ -123,12 +132,14 @@ def bench(imu_rate: float, mag_rate: float, duration_s: float, warmup_s: float) 
             cpu0 = (_cpu_s(proc.pid), _cpu_s(proc.pid, tids["loop"]))
             world0 = _cpu_s(proc.pid, tids["sim_world"]) if "sim_world" in tids else 0.0
             busy0, self0 = _machine_busy_s(), time.process_time()
+            rss0 = _rss_mib(proc.pid)
             times.recording = True
             t0 = time.monotonic()
             time.sleep(duration_s)
             times.recording = False
             wall_s = time.monotonic() - t0
             busy1, self1 = _machine_busy_s(), time.process_time()
+            rss1 = _rss_mib(proc.pid)
             cpu1 = (_cpu_s(proc.pid), _cpu_s(proc.pid, tids["loop"]))
             world1 = _cpu_s(proc.pid, tids["sim_world"]) if "sim_world" in tids else 0.0
             st1 = _status(prefix, endpoint)
@@ -177,8 +188,10 @@ def bench(imu_rate: float, mag_rate: float, duration_s: float, warmup_s: float) 
             "bench_subscriber": round(100 * (self1 - self0) / wall_s, 1),
             "other_processes": round(100 * ((busy1 - busy0) - total - (self1 - self0)) / wall_s, 1),
         },
+        "daemon_rss_mib": {"start": round(rss0, 1), "end": round(rss1, 1)},
         "mag_t_sigma_us_mean": st1["mag"]["t_sigma_us_mean"],
-        "mag_late": st1["mag"]["late"],
+        "mag_samples": st1["mag"]["samples"] - st0["mag"]["samples"],
+        "mag_early_windows": st1["mag"]["early_windows"] - st0["mag"]["early_windows"],
     }
 
 
@@ -198,9 +211,9 @@ def main() -> int:
         "| IMU Hz | measured Hz | missed (DATA_CNTR) | lost edges | pose gaps | "
         "edge→subscriber p50 / p99 / max µs | daemon edge→publish p50 / p99 µs | "
         "wake→publish p50 / p99 µs | CPU % of a core: daemon (loop, sim world, other) | "
-        "other processes, % of a core |"
+        "other processes, % of a core | RSS start → end, MiB |"
     )
-    print("|" + "---|" * 10)
+    print("|" + "---|" * 11)
     for r in results:
         s, d, w, c = (
             r["subscriber_latency_us"],
@@ -214,7 +227,8 @@ def main() -> int:
             f"{r['pose_seq_gaps']} | {s['p50']:.0f} / {s['p99']:.0f} / {s['max']:.0f} | "
             f"{d['p50']:.0f} / {d['p99']:.0f} | {w['p50']:.0f} / {w['p99']:.0f} | "
             f"{c['daemon']:.0f} ({c['sampling_loop']:.0f}, {c['sim_world']:.0f}, "
-            f"{c['other_threads']:.0f}) | {c['other_processes']:.0f} |"
+            f"{c['other_threads']:.0f}) | {c['other_processes']:.0f} | "
+            f"{r['daemon_rss_mib']['start']:.1f} → {r['daemon_rss_mib']['end']:.1f} |"
         )
     return 0
 
