@@ -668,22 +668,29 @@ def test_between_filter_steps_the_strapdown_runs_and_the_flags_hold(rate_hz):
     assert err.max() < 1.0
 
 
-def test_every_sample_is_a_filter_step_by_default_even_with_jittered_stamps():
-    """The default step (every sample up to 2 kHz) does not merge samples whose stamps
-    come early: every aligned sample propagates the covariance."""
+@pytest.mark.parametrize(("update_period_s", "samples"), [(0.0005, 1), (0.005, 10)])
+def test_filter_steps_are_counted_in_samples_whatever_the_stamps_jitter(update_period_s, samples):
+    """At 2 kHz with 5 % of the stamps 200 µs early, a filter step comes every
+    update_period_s worth of nominal periods: jitter never merges two samples into one
+    step, nor splits one."""
     s = synthetic.rotating(2000.0, 4.0, [(1.0, [0.0, 0.0, 0.5])], seed=2)
     rng = np.random.default_rng(0)
-    jitter = np.where(rng.random(len(s.t_ns)) < 0.05, -200_000, 0)  # 5 % 200 µs early
+    jitter = np.where(rng.random(len(s.t_ns)) < 0.05, -200_000, 0)
     s.t_ns = s.t_ns + jitter
-    nav = Navigator(NavigatorParams(align_max_s=3.0))
+    params = NavigatorParams(align_max_s=3.0)
+    params = dataclasses.replace(
+        params, eskf=dataclasses.replace(params.eskf, update_period_s=update_period_s)
+    )
+    nav = Navigator(params)
     props = []
     orig = nav.ins.propagate
-    nav.ins.propagate = lambda: props.append(1) or orig()
+    nav.ins.propagate = lambda: props.append(nav.ins._n_sum) or orig()
     aligned = 0
     for k in range(len(s.t_ns)):
         aligned += bool(nav.step_imu(synthetic.imu_sample(s, k)).flags & NavFlags.ALIGNED)
     assert aligned > 1000
-    assert len(props) >= aligned - 1
+    assert set(props[1:]) == {samples}
+    assert len(props) >= aligned // samples - 1
 
 
 def _reference_strapdown(f: ErrorStateFilter, dt: float, w_m: np.ndarray, f_m: np.ndarray):

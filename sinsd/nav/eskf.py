@@ -12,8 +12,10 @@ f̂ = f_m − b̂_a and ``u_n`` the rest specific force (gravity reversed)::
 
 The nominal state is integrated at every IMU sample (quaternion by the exact
 exponential of the mean rate over the interval, velocity and position by the
-trapezoid); the covariance by ``Φ = I + A·dt``. Measurements, each followed by
-injection into the nominal state and a reset of δx:
+trapezoid); the covariance by ``Φ = I + A·dt`` at each filter step
+(``update_period_s``: every sample up to 200 Hz, the means of the samples between
+above), where the measurements come, each followed by injection into the nominal
+state and a reset of δx:
 
 - gravity: ``f̂ ≈ Cᵀ u_n`` with a noise that grows with the dynamics the filter
   itself sees (its estimate of linear acceleration, low-passed), scaled by the
@@ -23,7 +25,8 @@ injection into the nominal state and a reset of δx:
   reference direction, H = [u_nᵀ/|u_n| 0 …]; a disturbed field (norm and dip against
   a reference learned online, χ² test) is not used, a lasting change is re-learned;
 - rest (from ``nav.stationary``) confirmed by the zero-velocity innovation's χ² test,
-  then zero velocity and zero angular rate as measurements;
+  then zero velocity and zero angular rate as measurements, each worth its step's
+  share of the rest's correlation time;
 - vehicle pseudo-measurements: no vertical velocity (planar), no lateral and vertical
   body velocity (non-holonomic), and a zero-mean speed of known spread (handheld).
 
@@ -98,15 +101,15 @@ class EskfParams:
         "(that bias then stays in the gravity estimate)",
     )
     update_period_s: float = param(
-        0.0005,
+        0.005,
         unit="s",
         gt=0,
         le=0.1,
         doc="the covariance is propagated and the measurements (gravity, field, rest, "
         "vehicle) are applied at most this often, on the means of the samples between; "
         "the strapdown integrates every sample. At sample periods of this or longer every "
-        "sample is a filter step (the default: up to 2 kHz). 0.005 makes a 2 kHz step "
-        "about 3x cheaper, but fails a development scenario that every sample passes",
+        "sample is a filter step (the default: up to 200 Hz); 0.0005 steps at every "
+        "sample up to 2 kHz, at three times the cost there",
     )
     gyro_noise_floor_rad_s_rthz: float = param(
         1e-4,

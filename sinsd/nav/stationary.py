@@ -32,8 +32,9 @@ its peak-to-peak amplitude, a turn goes on by its rate × the window.
 
 A body moving perfectly smoothly at constant velocity looks exactly like one at
 rest to any inertial sensor; vibration is what gives it away. Per sample the
-cost is O(1) and nothing is allocated: sums are updated incrementally over a
-preallocated ring and recomputed from it once per lap to bound rounding.
+cost is O(1), in plain floats (no array is allocated): sums are updated
+incrementally over a ring of fixed length and recomputed from it once per lap to
+bound rounding.
 """
 
 from __future__ import annotations
