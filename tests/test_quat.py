@@ -83,3 +83,18 @@ def test_right_and_xi_matrices_are_the_product(rots):
     pure = np.array([0.0, *w])
     assert np.allclose(quat.right_matrix(w) @ q, quat.mul(q, pure))
     assert np.allclose(quat.xi_matrix(q) @ w, quat.mul(q, pure))
+
+
+@pytest.mark.parametrize("angle", [0.0, 1e-7, 0.3, 3.0])
+def test_scalar_exp_and_flat_dcm_match_scipy(angle):
+    """The float helpers of the per-sample paths against scipy: exp of a rotation vector
+    (both of its branches: first order below 1e-6 rad) and the DCM written flat."""
+    rng = np.random.default_rng(3)
+    axis = rng.normal(size=3)
+    rv = angle * axis / np.linalg.norm(axis)
+    q = np.array(quat.exp_scalar(*rv.tolist()))
+    ref = Rotation.from_rotvec(rv).as_quat(scalar_first=True)
+    np.testing.assert_allclose(q, ref, atol=1e-15)
+    flat = np.zeros(9)
+    quat.dcm_into_flat(*q.tolist(), flat)
+    np.testing.assert_allclose(flat.reshape(3, 3), Rotation.from_rotvec(rv).as_matrix(), atol=1e-15)

@@ -36,7 +36,7 @@ from sinsd import config
 from sinsd.conventions import G0_M_S2
 from sinsd.nav.navigator import Navigator
 from sinsd.pipeline import Pipeline
-from sinsd.recording import SensorCsvWriter
+from sinsd.recording import SensorCsvWriter, read_sensor_csv
 from sinsd.samples import ImuSample, MagSample
 from sinsd.sim.sensor_errors import Adis16470Errors, MagneticEnvironment
 from sinsd.sim.trajectory import make_trajectory, render_truth
@@ -56,13 +56,15 @@ def _run(rate_hz: float, duration_s: float, seed: int = 0):
     return t_ns, np.asarray(omega), np.asarray(f), np.asarray(mag)
 
 
-def _stats(ns: list[int]) -> tuple[float, float]:
+def _stats(ns: list[int]) -> tuple[float, float, float]:
+    """(median, p99, mean) in µs of per-call times in ns."""
     a = np.sort(np.asarray(ns, dtype=float)) / 1e3
-    return float(np.median(a)), float(a[min(len(a) - 1, math.ceil(0.99 * len(a)) - 1)])
+    p99 = float(a[min(len(a) - 1, math.ceil(0.99 * len(a)) - 1)])
+    return float(np.median(a)), p99, float(a.mean())
 
 
 def bench_sinsd(t_ns, omega, f, mag, rate_hz, divider):
-    """(median, p99 µs per step after the alignment, allocations per step)."""
+    """(median, p99, mean µs per step after the alignment, allocations per step, steps)."""
     from alloc_counter import count_array_allocations
 
     imu = [ImuSample(int(t), tuple(w), tuple(a)) for t, w, a in zip(t_ns, omega, f, strict=True)]
@@ -96,7 +98,7 @@ def bench_sinsd(t_ns, omega, f, mag, rate_hz, divider):
     return (*_stats(times), allocs, len(times))
 
 
-def _timed(update, n: int) -> tuple[float, float, int]:
+def _timed(update, n: int) -> tuple[float, float, float, int]:
     clock = time.perf_counter_ns
     times = []
     for j in range(n):
@@ -106,7 +108,7 @@ def _timed(update, n: int) -> tuple[float, float, int]:
     return (*_stats(times), n)
 
 
-def bench_others(omega, f, mag, rate_hz) -> dict[str, tuple[float, float, int]]:
+def bench_others(omega, f, mag, rate_hz) -> dict[str, tuple[float, float, float, int]]:
     out = {}
     n = len(omega)
     try:
@@ -184,6 +186,9 @@ def bench_replay(t_ns, omega, f, mag, rate_hz, divider, tmp: Path) -> dict[str, 
             w.write(int(t), omega[k], f[k], mag[k] if k % divider == 0 else None)
     n = len(t_ns)
     out = {}
+    t0 = time.perf_counter()
+    rows = sum(1 for _ in read_sensor_csv(csv_path))
+    out["reading the sensor CSV (in process), per row"] = (time.perf_counter() - t0) / rows * 1e6
     for name, cmd in (
         ("sinsd replay", [sys.executable, "-m", "sinsd", "replay", str(csv_path), "--out",
                           os.devnull]),
@@ -209,15 +214,15 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     t_ns, omega, f, mag = _run(args.rate_hz, args.duration_s)
     rows = []
-    med, p99, allocs, n = bench_sinsd(t_ns, omega, f, mag, args.rate_hz, args.mag_divider)
-    rows.append(("sinsd navigator (eskf)", med, p99, n))
-    for name, (m, p, k) in bench_others(omega, f, mag, args.rate_hz).items():
-        rows.append((name, m, p, k))
+    med, p99, mean, allocs, n = bench_sinsd(t_ns, omega, f, mag, args.rate_hz, args.mag_divider)
+    rows.append(("sinsd navigator (eskf)", med, p99, mean, n))
+    for name, (m, p, a, k) in bench_others(omega, f, mag, args.rate_hz).items():
+        rows.append((name, m, p, a, k))
     print(f"## per-step cost at {args.rate_hz:g} Hz ({args.duration_s:g} s handheld run)\n")
-    print("| filter | median µs | p99 µs | steps |")
-    print("|---|---|---|---|")
-    for name, m, p, k in rows:
-        print(f"| {name} | {m:.1f} | {p:.1f} | {k} |")
+    print("| filter | median µs | p99 µs | mean µs | steps |")
+    print("|---|---|---|---|---|")
+    for name, m, p, a, k in rows:
+        print(f"| {name} | {m:.1f} | {p:.1f} | {a:.1f} | {k} |")
     print(f"\nsinsd navigator: {allocs:.3f} array allocations per step\n")
     with tempfile.TemporaryDirectory() as tmp:
         rep = bench_replay(t_ns, omega, f, mag, args.rate_hz, args.mag_divider, Path(tmp))
@@ -226,7 +231,7 @@ def main(argv: list[str] | None = None) -> int:
     print("|---|---|")
     for name, us in rep.items():
         print(f"| {name} | {us:.1f} |")
-    if len(rep) == 2:
+    if "ahrs EKF (script)" in rep and "sinsd replay" in rep:
         a, b = rep["ahrs EKF (script)"], rep["sinsd replay"]
         print(f"\nsinsd replay is {a / b:.2f}× the ahrs EKF's speed")
     if args.daemon_s > 0:

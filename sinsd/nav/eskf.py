@@ -349,19 +349,6 @@ def _skew(v: np.ndarray, out: np.ndarray) -> None:
     out[2, 0], out[2, 1] = -y, x
 
 
-def _dcm_into(w: float, x: float, y: float, z: float, out: np.ndarray) -> None:
-    """quat.to_dcm of the unit quaternion (w, x, y, z) into a flat 9-element ``out``."""
-    out[0] = 1.0 - 2.0 * (y * y + z * z)
-    out[1] = 2.0 * (x * y - w * z)
-    out[2] = 2.0 * (x * z + w * y)
-    out[3] = 2.0 * (x * y + w * z)
-    out[4] = 1.0 - 2.0 * (x * x + z * z)
-    out[5] = 2.0 * (y * z - w * x)
-    out[6] = 2.0 * (x * z - w * y)
-    out[7] = 2.0 * (y * z + w * x)
-    out[8] = 1.0 - 2.0 * (x * x + y * y)
-
-
 def _colored(sigma2: float, tau_s: float, dt_s: float) -> float:
     """Per-sample variance equivalent to a disturbance of variance ``sigma2`` correlated
     over ``tau_s``, measured every ``dt_s``: worth the same per second at every rate, and
@@ -527,8 +514,6 @@ class ErrorStateFilter:
         self._samples_per_step = 1
         """White-noise variances of the interval means the measurements use."""
         self._p_prev = (0.0, 0.0, 0.0)
-        self._dq = np.zeros(4)
-        self._qt = np.zeros(4)
         self._f = np.zeros(3)
         """This step's bias-corrected specific force f̂, body axes."""
         self._f_m = np.zeros(3)
@@ -666,16 +651,7 @@ class ErrorStateFilter:
         bx, by, bz = self.b_a.tolist()
         fx, fy, fz = fx - bx, fy - by, fz - bz
         # q ← q ⊗ exp(ω dt), renormalised.
-        x, y, z = ox * dt_s, oy * dt_s, oz * dt_s
-        a2 = x * x + y * y + z * z
-        if a2 < 1e-12:
-            d0, d1, d2, d3 = 1.0, 0.5 * x, 0.5 * y, 0.5 * z
-            k = 1.0 / math.sqrt(1.0 + 0.25 * a2)
-            d0, d1, d2, d3 = k, d1 * k, d2 * k, d3 * k
-        else:
-            a = math.sqrt(a2)
-            h = math.sin(0.5 * a) / a
-            d0, d1, d2, d3 = math.cos(0.5 * a), h * x, h * y, h * z
+        d0, d1, d2, d3 = quat.exp_scalar(ox * dt_s, oy * dt_s, oz * dt_s)
         q = self.q_nb
         q0, q1, q2, q3 = q.tolist()
         n0 = q0 * d0 - q1 * d1 - q2 * d2 - q3 * d3
@@ -781,7 +757,7 @@ class ErrorStateFilter:
         T, n = self._dt_sum, self._n_sum
         if T <= 0.0:
             return 0.0
-        _dcm_into(*self.q_nb.tolist(), self._C_flat)
+        quat.dcm_into_flat(*self.q_nb.tolist(), self._C_flat)
         self._Cf[:] = self._Cf_last
         self._f_m[:] = self._f_m_last
         self._excess_P_stale = True
@@ -854,18 +830,6 @@ class ErrorStateFilter:
             P[9 + i, 9 + i] += qbg
             P[12 + i, 12 + i] += qba
 
-    @staticmethod
-    def _exp(rotvec: np.ndarray, out: np.ndarray) -> None:
-        x, y, z = float(rotvec[0]), float(rotvec[1]), float(rotvec[2])
-        a2 = x * x + y * y + z * z
-        if a2 < 1e-12:
-            out[0], out[1], out[2], out[3] = 1.0, 0.5 * x, 0.5 * y, 0.5 * z
-            quat.normalize(out, out=out)
-            return
-        a = math.sqrt(a2)
-        s = math.sin(0.5 * a) / a
-        out[0], out[1], out[2], out[3] = math.cos(0.5 * a), s * x, s * y, s * z
-
     # -- measurements ------------------------------------------------------------
 
     def _update(self, u: _Meas, gate: float | None, consider: tuple[slice, ...] = ()) -> bool:
@@ -927,14 +891,7 @@ class ErrorStateFilter:
         al[1] = ly - (tz * cx - tx * cz) - (c10 * dax + c11 * day + c12 * daz)
         al[2] = lz - (tx * cy - ty * cx) - (c20 * dax + c21 * day + c22 * daz)
         # q ← exp(δθ) ⊗ q, renormalised.
-        a2 = tx * tx + ty * ty + tz * tz
-        if a2 < 1e-12:
-            k = 1.0 / math.sqrt(1.0 + 0.25 * a2)
-            d0, d1, d2, d3 = k, 0.5 * tx * k, 0.5 * ty * k, 0.5 * tz * k
-        else:
-            a = math.sqrt(a2)
-            h = math.sin(0.5 * a) / a
-            d0, d1, d2, d3 = math.cos(0.5 * a), h * tx, h * ty, h * tz
+        d0, d1, d2, d3 = quat.exp_scalar(tx, ty, tz)
         q = self.q_nb
         q0, q1, q2, q3 = q.tolist()
         n0 = d0 * q0 - d1 * q1 - d2 * q2 - d3 * q3
@@ -944,7 +901,7 @@ class ErrorStateFilter:
         k = 1.0 / math.sqrt(n0 * n0 + n1 * n1 + n2 * n2 + n3 * n3)
         q0, q1, q2, q3 = n0 * k, n1 * k, n2 * k, n3 * k
         q[0], q[1], q[2], q[3] = q0, q1, q2, q3
-        _dcm_into(q0, q1, q2, q3, self._C_flat)
+        quat.dcm_into_flat(q0, q1, q2, q3, self._C_flat)
         for x, d0, d1, d2 in (
             (self.v_n, dvx, dvy, dvz),
             (self.p_n, dpx, dpy, dpz),

@@ -8,6 +8,8 @@ allocate nothing; the per-sample code uses that form.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 IDENTITY = np.array([1.0, 0.0, 0.0, 0.0])
@@ -92,6 +94,32 @@ def to_dcm(q: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
     out[..., 2, 1] = 2.0 * (y * z + w * x)
     out[..., 2, 2] = 1.0 - 2.0 * (x * x + y * y)
     return out
+
+
+def exp_scalar(x: float, y: float, z: float) -> tuple[float, float, float, float]:
+    """``exp`` of one rotation vector (x, y, z), rad, in floats: the unit quaternion
+    (w, x, y, z) (no array: the per-sample paths call it)."""
+    a2 = x * x + y * y + z * z
+    if a2 < 1e-12:  # first order, normalised
+        k = 1.0 / math.sqrt(1.0 + 0.25 * a2)
+        return k, 0.5 * x * k, 0.5 * y * k, 0.5 * z * k
+    a = math.sqrt(a2)
+    h = math.sin(0.5 * a) / a
+    return math.cos(0.5 * a), h * x, h * y, h * z
+
+
+def dcm_into_flat(w: float, x: float, y: float, z: float, out: np.ndarray) -> None:
+    """``to_dcm`` of the unit quaternion (w, x, y, z) into a flat 9-element ``out``,
+    row-major (nine element writes, for the per-sample paths)."""
+    out[0] = 1.0 - 2.0 * (y * y + z * z)
+    out[1] = 2.0 * (x * y - w * z)
+    out[2] = 2.0 * (x * z + w * y)
+    out[3] = 2.0 * (x * y + w * z)
+    out[4] = 1.0 - 2.0 * (x * x + z * z)
+    out[5] = 2.0 * (y * z - w * x)
+    out[6] = 2.0 * (x * z - w * y)
+    out[7] = 2.0 * (y * z + w * x)
+    out[8] = 1.0 - 2.0 * (x * x + y * y)
 
 
 def from_dcm(C: np.ndarray) -> np.ndarray:
