@@ -357,7 +357,10 @@ class Navigator:
         """
         t_ns = s.t_ns
         c00, c01, c02, c10, c11, c12, c20, c21, c22 = self._C_bs_imu
+        # As Python floats: numpy scalars in a sample would make every operation after
+        # it several times slower.
         x, y, z = s.omega_s_rad_s
+        x, y, z = float(x), float(y), float(z)
         x, y, z = (
             c00 * x + c01 * y + c02 * z,
             c10 * x + c11 * y + c12 * z,
@@ -365,6 +368,7 @@ class Navigator:
         )
         self._omega_raw_b = (x, y, z)
         x, y, z = s.f_s_m_s2
+        x, y, z = float(x), float(y), float(z)
         x, y, z = (
             c00 * x + c01 * y + c02 * z,
             c10 * x + c11 * y + c12 * z,
