@@ -753,3 +753,23 @@ def test_a_rest_is_worth_the_same_per_second_at_any_filter_step():
     assert v_fast < 0.01 * 0.01  # the rest taught the velocity
     assert v_fast == pytest.approx(v_slow, rel=0.05)
     assert bg_fast == pytest.approx(bg_slow, rel=0.05)
+
+
+def test_an_injection_moves_the_low_passed_acceleration_as_the_corrected_state_would():
+    """With a low-pass that follows at once (rest_acc_tau_s below the sample period), the
+    low-passed acceleration after a sample is C f̂ − u_n; corrected by a small δθ and δb_a,
+    it must equal that expression recomputed from the corrected attitude and bias (to
+    first order in the correction)."""
+    f = _filter(7, rest_acc_tau_s=1e-4)
+    w = np.array([0.3, -0.2, 0.5])
+    f_m = f.u_n @ quat.to_dcm(f.q_nb) + np.array([0.4, -0.3, 0.2])
+    f.integrate(0.005, w, f_m)
+    f.propagate()
+    dx = np.zeros(N_ERR)
+    dx[TH] = [2e-4, -1e-4, 3e-4]
+    dx[BA] = [1e-3, -2e-3, 5e-4]
+    f._inject(dx)
+    # The sample's specific force as integrated, turned to its end (imu_internal_rate_hz).
+    f_end = f._f_m
+    want = quat.to_dcm(f.q_nb) @ (f_end - f.b_a) - f.u_n
+    np.testing.assert_allclose(f._a_lp, want, atol=1e-6)

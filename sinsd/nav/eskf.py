@@ -630,7 +630,9 @@ class ErrorStateFilter:
         # Scalar arithmetic: on 3-vectors a numpy call costs more than its flops.
         p = self.params
         if isinstance(omega_m_b, np.ndarray):
-            omega_m_b, f_m_b = omega_m_b.tolist(), f_m_b.tolist()
+            omega_m_b = omega_m_b.tolist()
+        if isinstance(f_m_b, np.ndarray):
+            f_m_b = f_m_b.tolist()
         wx, wy, wz = omega_m_b
         bx, by, bz = self.b_g.tolist()
         ox, oy, oz = wx - bx, wy - by, wz - bz
@@ -887,9 +889,9 @@ class ErrorStateFilter:
         (c00, c01, c02), (c10, c11, c12), (c20, c21, c22) = self._C.tolist()
         al = self._a_lp
         lx, ly, lz = al.tolist()
-        al[0] = lx - (ty * cz - tz * cy) - (c00 * dax + c01 * day + c02 * daz)
-        al[1] = ly - (tz * cx - tx * cz) - (c10 * dax + c11 * day + c12 * daz)
-        al[2] = lz - (tx * cy - ty * cx) - (c20 * dax + c21 * day + c22 * daz)
+        al[0] = lx + (ty * cz - tz * cy) - (c00 * dax + c01 * day + c02 * daz)
+        al[1] = ly + (tz * cx - tx * cz) - (c10 * dax + c11 * day + c12 * daz)
+        al[2] = lz + (tx * cy - ty * cx) - (c20 * dax + c21 * day + c22 * daz)
         # q ← exp(δθ) ⊗ q, renormalised.
         d0, d1, d2, d3 = quat.exp_scalar(tx, ty, tz)
         q = self.q_nb
