@@ -98,3 +98,11 @@ def test_scalar_exp_and_flat_dcm_match_scipy(angle):
     flat = np.zeros(9)
     quat.dcm_into_flat(*q.tolist(), flat)
     np.testing.assert_allclose(flat.reshape(3, 3), Rotation.from_rotvec(rv).as_matrix(), atol=1e-15)
+
+
+def test_scalar_product_matches_the_array_one():
+    """mul_normalized_scalar is normalize(mul(p, q)) on floats."""
+    p = Rotation.random(random_state=1).as_quat(scalar_first=True) * 1.01
+    q = Rotation.random(random_state=2).as_quat(scalar_first=True)
+    want = quat.normalize(quat.mul(p, q))
+    np.testing.assert_allclose(quat.mul_normalized_scalar(p.tolist(), q.tolist()), want, atol=1e-15)

@@ -653,15 +653,10 @@ class ErrorStateFilter:
         bx, by, bz = self.b_a.tolist()
         fx, fy, fz = fx - bx, fy - by, fz - bz
         # q ← q ⊗ exp(ω dt), renormalised.
-        d0, d1, d2, d3 = quat.exp_scalar(ox * dt_s, oy * dt_s, oz * dt_s)
         q = self.q_nb
-        q0, q1, q2, q3 = q.tolist()
-        n0 = q0 * d0 - q1 * d1 - q2 * d2 - q3 * d3
-        n1 = q0 * d1 + q1 * d0 + q2 * d3 - q3 * d2
-        n2 = q0 * d2 - q1 * d3 + q2 * d0 + q3 * d1
-        n3 = q0 * d3 + q1 * d2 - q2 * d1 + q3 * d0
-        k = 1.0 / math.sqrt(n0 * n0 + n1 * n1 + n2 * n2 + n3 * n3)
-        q0, q1, q2, q3 = n0 * k, n1 * k, n2 * k, n3 * k
+        q0, q1, q2, q3 = quat.mul_normalized_scalar(
+            q.tolist(), quat.exp_scalar(ox * dt_s, oy * dt_s, oz * dt_s)
+        )
         q[0], q[1], q[2], q[3] = q0, q1, q2, q3
         # C f, C the DCM of q (quat.to_dcm).
         cx = (
@@ -893,15 +888,8 @@ class ErrorStateFilter:
         al[1] = ly + (tz * cx - tx * cz) - (c10 * dax + c11 * day + c12 * daz)
         al[2] = lz + (tx * cy - ty * cx) - (c20 * dax + c21 * day + c22 * daz)
         # q ← exp(δθ) ⊗ q, renormalised.
-        d0, d1, d2, d3 = quat.exp_scalar(tx, ty, tz)
         q = self.q_nb
-        q0, q1, q2, q3 = q.tolist()
-        n0 = d0 * q0 - d1 * q1 - d2 * q2 - d3 * q3
-        n1 = d0 * q1 + d1 * q0 + d2 * q3 - d3 * q2
-        n2 = d0 * q2 - d1 * q3 + d2 * q0 + d3 * q1
-        n3 = d0 * q3 + d1 * q2 - d2 * q1 + d3 * q0
-        k = 1.0 / math.sqrt(n0 * n0 + n1 * n1 + n2 * n2 + n3 * n3)
-        q0, q1, q2, q3 = n0 * k, n1 * k, n2 * k, n3 * k
+        q0, q1, q2, q3 = quat.mul_normalized_scalar(quat.exp_scalar(tx, ty, tz), q.tolist())
         q[0], q[1], q[2], q[3] = q0, q1, q2, q3
         quat.dcm_into_flat(q0, q1, q2, q3, self._C_flat)
         for x, d0, d1, d2 in (

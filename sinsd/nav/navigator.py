@@ -34,6 +34,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -356,25 +357,8 @@ class Navigator:
         > 0 says samples were lost before this one (flagged MISSED_INPUT).
         """
         t_ns = s.t_ns
-        c00, c01, c02, c10, c11, c12, c20, c21, c22 = self._C_bs_imu
-        # As Python floats: numpy scalars in a sample would make every operation after
-        # it several times slower.
-        x, y, z = s.omega_s_rad_s
-        x, y, z = float(x), float(y), float(z)
-        x, y, z = (
-            c00 * x + c01 * y + c02 * z,
-            c10 * x + c11 * y + c12 * z,
-            c20 * x + c21 * y + c22 * z,
-        )
-        self._omega_raw_b = (x, y, z)
-        x, y, z = s.f_s_m_s2
-        x, y, z = float(x), float(y), float(z)
-        x, y, z = (
-            c00 * x + c01 * y + c02 * z,
-            c10 * x + c11 * y + c12 * z,
-            c20 * x + c21 * y + c22 * z,
-        )
-        self._f_raw_b = (x, y, z)
+        self._omega_raw_b = _to_body(self._C_bs_imu, s.omega_s_rad_s)
+        self._f_raw_b = _to_body(self._C_bs_imu, s.f_s_m_s2)
         dt_ns = t_ns - self._t_prev_ns if self._t_prev_ns >= 0 else 0
         self._t_prev_ns = t_ns
         self._missed = s.missed > 0
@@ -923,6 +907,18 @@ _F_MAG_STALE = int(NavFlags.MAG_STALE)
 _F_MAG_USED = int(NavFlags.MAG_USED)
 _F_MISSED_INPUT = int(NavFlags.MISSED_INPUT)
 _F_ZUPT = int(NavFlags.ZUPT)
+
+
+def _to_body(C: tuple[float, ...], v: Sequence[float]) -> tuple[float, float, float]:
+    """C v for a row-major 3×3 ``C`` of nine floats, as Python floats (numpy scalars in
+    a sample would make every operation after it several times slower)."""
+    c00, c01, c02, c10, c11, c12, c20, c21, c22 = C
+    x, y, z = float(v[0]), float(v[1]), float(v[2])
+    return (
+        c00 * x + c01 * y + c02 * z,
+        c10 * x + c11 * y + c12 * z,
+        c20 * x + c21 * y + c22 * z,
+    )
 
 
 def _copy3(src: np.ndarray, dst: np.ndarray) -> None:

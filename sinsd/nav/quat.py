@@ -9,6 +9,7 @@ allocate nothing; the per-sample code uses that form.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 
 import numpy as np
 
@@ -106,6 +107,20 @@ def exp_scalar(x: float, y: float, z: float) -> tuple[float, float, float, float
     a = math.sqrt(a2)
     h = math.sin(0.5 * a) / a
     return math.cos(0.5 * a), h * x, h * y, h * z
+
+
+def mul_normalized_scalar(
+    p: Sequence[float], q: Sequence[float]
+) -> tuple[float, float, float, float]:
+    """``normalize(mul(p, q))`` of two quaternions given as four floats each."""
+    p0, p1, p2, p3 = p
+    q0, q1, q2, q3 = q
+    n0 = p0 * q0 - p1 * q1 - p2 * q2 - p3 * q3
+    n1 = p0 * q1 + p1 * q0 + p2 * q3 - p3 * q2
+    n2 = p0 * q2 - p1 * q3 + p2 * q0 + p3 * q1
+    n3 = p0 * q3 + p1 * q2 - p2 * q1 + p3 * q0
+    k = 1.0 / math.sqrt(n0 * n0 + n1 * n1 + n2 * n2 + n3 * n3)
+    return n0 * k, n1 * k, n2 * k, n3 * k
 
 
 def dcm_into_flat(w: float, x: float, y: float, z: float, out: np.ndarray) -> None:
