@@ -714,14 +714,31 @@ def _reference_strapdown(f: ErrorStateFilter, dt: float, w_m: np.ndarray, f_m: n
     dn = np.linalg.norm(fb) - f.g
     lp = min(dt / p.acc_dyn_tau_s, 1.0)
     dyn2 = f._dyn2 + lp * (p.acc_dyn_weight * dn * dn - f._dyn2)
+    if p.acc_excess_weight > 0.0:
+        # The horizontal part of a_lp beyond what tilt, bias and noise variances explain.
+        up, P = f.up_n, f.P
+        horizontal = np.eye(3) - np.outer(up, up)
+        expected = (
+            f.g**2 * np.trace(horizontal @ P[TH, TH])
+            + np.trace(horizontal @ P[BA, BA])
+            + 2.0 * f._r_acc * alpha / (2.0 - alpha)
+        )
+        excess = a_lp @ horizontal @ a_lp - expected
+        lasted = f._excess_s + dt if excess > 0.0 else 0.0
+        excess *= p.acc_excess_weight * (1.0 - lasted / p.acc_excess_max_s)
+        dyn2 = max(dyn2, excess)
     return q, v, pos, a_lp, dyn2
 
 
-@pytest.mark.parametrize(("dt", "internal_hz"), [(0.0005, 2000.0), (0.01, 2000.0), (0.005, None)])
-def test_the_scalar_integration_is_the_strapdown_equations(dt, internal_hz):
+@pytest.mark.parametrize(
+    ("dt", "internal_hz", "excess"),
+    [(0.0005, 2000.0, 0.0), (0.01, 2000.0, 0.0), (0.005, None, 0.0), (0.005, 2000.0, 1.0)],
+)
+def test_the_scalar_integration_is_the_strapdown_equations(dt, internal_hz, excess):
     """Random rates (up to 5 rad/s) and specific forces, one sample at a time: the
-    filter's hand-unrolled integration against the same equations in numpy and scipy."""
-    f = _filter(5, imu_internal_rate_hz=internal_hz)
+    filter's hand-unrolled integration against the same equations in numpy and scipy
+    (with a vehicle's horizontal excess too, its variances taken from P)."""
+    f = _filter(5, imu_internal_rate_hz=internal_hz, acc_excess_weight=excess)
     rng = np.random.default_rng(1)
     for _ in range(200):
         w = rng.normal(0.0, 2.0, 3)
