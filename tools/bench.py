@@ -1,6 +1,6 @@
 """sinsd against the open filters, side by side on the same data, in one run.
 
-* per-step cost (median and p99, µs) of sinsd's navigator (through the pipeline, as the
+* per-step cost (median, p99 and mean, µs) of sinsd's navigator (through the pipeline, as the
   daemon runs it), ``ahrs``' EKF and Madgwick, ``imufusion`` (x-io Fusion) and ``vqf``,
   each call timed on its own over a simulated handheld run (truth and the ADIS16470
   error model, an ideal field at ``--mag-divider`` times fewer samples);
