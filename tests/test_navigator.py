@@ -330,12 +330,16 @@ def _heading_deg(q_est: np.ndarray, q_true: np.ndarray) -> np.ndarray:
     return np.degrees(np.abs(e.as_rotvec()[:, 2]))
 
 
-def _run_with_hard_iron(filt: str, calibrate_at: int | None):
+def _run_with_hard_iron(filt: str, calibrate_at: int | None, first_off_deg: float = 0.0):
     """A turning body whose chip reads its field plus a hard iron; the calibration that
-    removes it is set at sample ``calibrate_at`` (None: never)."""
+    removes it is set at sample ``calibrate_at`` (None: never). The field sample there is
+    turned ``first_off_deg`` about body x (a glitch: its dip is off on a level body)."""
     hard = np.array([12.0, -8.0, 5.0])
     s = rotating(200.0, 4.0, [(20.0, [0.0, 0.0, 0.3]), (20.0, [0.0, 0.0, -0.3])] * 2, seed=3,
                  gyro_sigma=1e-3, acc_sigma=1e-2, mag_sigma=0.1)  # fmt: skip
+    if calibrate_at is not None:
+        turn = Rotation.from_rotvec([np.radians(first_off_deg), 0.0, 0.0])
+        s.m_b[calibrate_at] = turn.apply(s.m_b[calibrate_at])
     s.m_b = s.m_b + hard
     nav = Navigator(NavigatorParams(filter=filt, align_max_s=3.0))
     n = len(s.t_ns)
@@ -365,6 +369,9 @@ def test_a_new_calibration_is_taken_without_losing_the_alignment(filt):
     late = slice(k_cal + 15 * rate, None)
     assert err_uncal[late].max() > 5.0  # the hard iron shows
     if filt == "eskf":
+        # The heading's variance widens to its disagreement with the new field, so the
+        # correction takes seconds, not the settled filter's 15 s to halve it.
+        assert err[k_cal + 5 * rate] < 0.4 * err[k_cal]
         assert err[late].mean() < 0.35 * err_uncal[late].mean()
         assert err[-rate:].mean() < 1.0
     else:  # the article's filter turns its heading more slowly: converging, not there yet
@@ -374,6 +381,20 @@ def test_a_new_calibration_is_taken_without_losing_the_alignment(filt):
     assert step.max() < 0.5
     used = (flags[k_cal + 2 * rate :] & NavFlags.MAG_USED) > 0
     assert used.mean() > 0.5  # the field is used again under its new reference
+
+
+def test_a_glitch_in_the_first_field_sample_of_a_new_calibration_does_not_shut_it_out():
+    """The new field reference starts from one sample and is known to that sample's
+    spread: a first sample 10° off in dip (3.7σ of a 2° dip spread at the gate: beyond
+    it) is outvoted by the next ones instead of shutting the field out until a relearn
+    (20 s)."""
+    rate = 200
+    k_cal = 44 * rate
+    s, q, flags = _run_with_hard_iron("eskf", k_cal, first_off_deg=10.0)
+    used = (flags[k_cal + 1 : k_cal + 5 * rate] & NavFlags.MAG_USED) > 0
+    assert used.mean() > 0.9
+    err = _heading_deg(q, s.q_nb)
+    assert err[k_cal + 5 * rate] < 0.4 * err[k_cal]
 
 
 def test_a_calibration_during_the_alignment_restarts_it():

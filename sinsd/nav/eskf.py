@@ -454,6 +454,8 @@ class ErrorStateFilter:
         # Field reference.
         self.mag_norm_ref = 0.0
         self.mag_dip_ref = 0.0
+        self._ref_var = 0.0
+        """Variance of the field reference, in units of one sample's spread."""
         self.mag_r_white = 0.0
         self._cand_norm = 0.0
         self._cand_dip = 0.0
@@ -608,6 +610,7 @@ class ErrorStateFilter:
             P[12 + i, 12 + i] = p.acc_bias_sigma_m_s2**2
         self.mag_norm_ref = mag_norm_uT
         self.mag_dip_ref = mag_dip_rad
+        self._ref_var = 0.0  # the alignment's mean of many samples
         self.mag_r_white = mag_var / 3.0
         self._cand_s = 0.0
         self._t_mag_prev_ns = -1
@@ -958,25 +961,35 @@ class ErrorStateFilter:
             return -1
         dip = math.atan2(-m_up, m_h)
         if self._relearn_field:
-            # A new calibration: its field is the reference from here on.
+            # A new calibration: its field is the reference from here on, and the heading
+            # learnt through the old one is only as good as their disagreement.
             self._relearn_field = False
-            self.mag_norm_ref, self.mag_dip_ref, self._cand_s = norm, dip, 0.0
+            self._set_reference(norm, dip)
+            self._widen_heading(m_n, m_up, m_h)
             return -1
         # Disturbance: norm and dip against the reference, their spreads widened by
-        # the tilt uncertainty (it moves the dip).
+        # the tilt uncertainty (it moves the dip) and by the reference's own.
         P = self.P
         np.matmul(P[TH, TH], up, out=self._v_b)
         tilt_var = 0.5 * (float(P[0, 0] + P[1, 1] + P[2, 2]) - _dot(self._v_b, up))
         s_n = p.mag_norm_sigma * self.mag_norm_ref
+        s_n2 = s_n * s_n
         s_d2 = p.mag_dip_sigma_rad**2 + tilt_var
-        d2 = (norm - self.mag_norm_ref) ** 2 / (s_n * s_n) + (dip - self.mag_dip_ref) ** 2 / s_d2
+        rho = self._ref_var
+        d2 = (norm - self.mag_norm_ref) ** 2 / (s_n2 * (1.0 + rho)) + (
+            dip - self.mag_dip_ref
+        ) ** 2 / (s_d2 + rho * p.mag_dip_sigma_rad**2)
         if d2 > self._gate[2]:
             c.mag_disturbed += 1
-            self._candidate(norm, dip, dt_s, s_n * s_n, s_d2)
+            self._candidate(norm, dip, dt_s, s_n2, s_d2)
             return -1
         self._cand_s = 0.0
         if dt_s > 0.0:
-            k = min(dt_s / p.mag_ref_tau_s, 1.0)
+            # A scalar Kalman filter on the reference: samples correlated over mag_tau_s
+            # are worth one per 2τ; it never learns slower than over mag_ref_tau_s.
+            k = max(rho / (rho + max(2.0 * p.mag_tau_s / dt_s, 1.0)), dt_s / p.mag_ref_tau_s)
+            k = min(k, 1.0)
+            self._ref_var = rho * (1.0 - k)
             self.mag_norm_ref += k * (norm - self.mag_norm_ref)
             self.mag_dip_ref += k * (dip - self.mag_dip_ref)
         if dt_s <= 0.0:
@@ -1001,6 +1014,28 @@ class ErrorStateFilter:
         c.mag_used += ok
         c.mag_downweighted += not ok
         return 1 if ok else 0
+
+    def _set_reference(self, norm: float, dip: float) -> None:
+        """A new field reference (norm µT, dip rad) known to one sample's spread."""
+        self.mag_norm_ref, self.mag_dip_ref = norm, dip
+        self._ref_var = 1.0
+        self._cand_s = 0.0
+
+    def _widen_heading(self, m_n: np.ndarray, m_up: float, m_h: float) -> None:
+        """Heading variance (about up) raised to the field's heading innovation squared
+        when it is larger: the next field samples then correct the heading in a few
+        updates instead of over the filter's settled time constant (15 s to halve 4°)."""
+        u = self._m1
+        self.heading_model(m_n, m_up, m_h, u)
+        y = float(u.y[0])
+        up = self.up_n
+        np.matmul(self.P[TH, TH], up, out=self._v_b)
+        extra = y * y - _dot(self._v_b, up)
+        if extra > 0.0:
+            np.multiply.outer(up, up, out=self._sk)
+            self._sk *= extra
+            self.P[TH, TH] += self._sk
+            self._excess_P_stale = True
 
     def heading_model(self, m_n: np.ndarray, m_up: float, m_h: float, u: _Meas) -> None:
         """Field heading: y the rotation about up taking the horizontal part of m̂_n = C m_b
@@ -1058,8 +1093,7 @@ class ErrorStateFilter:
         self._cand_dip += k * (dip - self._cand_dip)
         self._cand_s += dt_s
         if self._cand_s >= p.mag_relearn_s:
-            self.mag_norm_ref, self.mag_dip_ref = self._cand_norm, self._cand_dip
-            self._cand_s = 0.0
+            self._set_reference(self._cand_norm, self._cand_dip)
             self.counters.mag_relearned += 1
 
     def update_rest(
