@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import asyncio
 import threading
+import time
 
 import numpy as np
 import pytest
@@ -61,16 +62,28 @@ def live(tmp_path_factory):
     d.pipeline.sink = Fanout(d.pipeline.sink, keep)
     world = d.sensors.factory.world
     result: dict = {}
+    nav = d.pipeline.nav
+    set_calibration = nav.set_calibration
+
+    def taken(hard, soft) -> None:  # when the navigator takes it: the pose time then
+        result["t_ns"] = keep.poses[-1][0] if keep.poses else None
+        set_calibration(hard, soft)
+
+    nav.set_calibration = taken
 
     def calibrate() -> None:
         argv = ["calibrate", "--live", "--duration", str(COLLECT_S), "--yes", "--config",
                 str(cfg), "--out", str(tmp / "cal.toml")]  # fmt: skip
-        result["exit"] = main(argv)
-        result["t_ns"] = keep.poses[-1][0] if keep.poses else None
+        try:
+            result["exit"] = main(argv)
+            # The collection starts at the first field sample, whenever Zenoh connects.
+            time.sleep(AFTER_S)
+        finally:
+            d.request_stop()
 
     t = threading.Thread(target=calibrate)
     t.start()
-    code = asyncio.run(d.main(COLLECT_S + 3.0 + AFTER_S))
+    code = asyncio.run(d.main(COLLECT_S + AFTER_S + 60.0))  # (a bound: stopped above)
     t.join(30)
     truth = world.truth_at(np.array([p[0] for p in keep.poses]))
     return keep, truth, result, code, d
@@ -108,7 +121,7 @@ def _heading_err_deg(q_est: np.ndarray, q_true: np.ndarray) -> np.ndarray:
 
 
 def test_heading_against_the_simulated_truth_improves_without_a_new_alignment(live):
-    keep, truth, result, _, _ = live
+    keep, truth, result, _, d = live
     t = np.array([p[0] for p in keep.poses])
     q = np.array([p[1] for p in keep.poses])
     flags = np.array([p[2] for p in keep.poses])
@@ -120,7 +133,9 @@ def test_heading_against_the_simulated_truth_improves_without_a_new_alignment(li
     before = err[(t < t_cal) & aligned][-2000:]  # the last 10 s before it
     after = err[t > t_cal + 6e9]
     assert len(before) > 1000 and len(after) > 1000
-    assert np.median(after) < 0.5 * np.median(before)
+    c = d.pipeline.nav.ins.counters
+    why = f"calibration taken {(t_cal - t[0]) * 1e-9:.1f} s in; {c}"
+    assert np.median(after) < 0.2 * np.median(before), why
 
 
 def test_sphere_map_marks_seen_and_missing_directions():

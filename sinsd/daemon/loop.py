@@ -319,6 +319,13 @@ class Daemon:
         log.info("stopped")
         return 0
 
+    def request_stop(self) -> None:
+        """Make :meth:`main` return as on SIGTERM; callable from any thread."""
+        loop, stop = self._loop, self._stop
+        if loop is not None and stop is not None:
+            with contextlib.suppress(RuntimeError):  # the loop already closed
+                loop.call_soon_threadsafe(stop.set)
+
     def _fail(self, exc: BaseException) -> None:
         if self._fatal is None:
             self._fatal = exc
