@@ -79,11 +79,13 @@ def live(tmp_path_factory):
             # The collection starts at the first field sample, whenever Zenoh connects.
             time.sleep(AFTER_S)
         finally:
+            result["stop_requested"] = time.monotonic()
             d.request_stop()
 
     t = threading.Thread(target=calibrate)
     t.start()
     code = asyncio.run(d.main(COLLECT_S + AFTER_S + 60.0))  # (a bound: stopped above)
+    result["stopped"] = time.monotonic()
     t.join(30)
     truth = world.truth_at(np.array([p[0] for p in keep.poses]))
     return keep, truth, result, code, d
@@ -94,6 +96,7 @@ def test_the_live_calibration_is_sent_and_taken(live):
     assert code == 0
     assert result["exit"] == 0
     assert d.settings.calibration_source.startswith("set over zenoh")
+    assert result["stopped"] - result["stop_requested"] < 10.0  # request_stop, not the bound
 
 
 def test_the_daemons_calibrated_field_magnitude_spread_is_below_one_percent(live):
