@@ -98,6 +98,23 @@ def test_scalar_exp_and_flat_dcm_match_scipy(angle):
     flat = np.zeros(9)
     quat.dcm_into_flat(*q.tolist(), flat)
     np.testing.assert_allclose(flat.reshape(3, 3), Rotation.from_rotvec(rv).as_matrix(), atol=1e-15)
+    v = rng.normal(size=3)
+    np.testing.assert_allclose(
+        quat.rotate_scalar(q.tolist(), *v.tolist()), Rotation.from_rotvec(rv).apply(v), atol=1e-14
+    )
+
+
+def test_the_scalar_positive_path_matches_the_array_one():
+    """positive with ``out`` on one quaternion (floats) against its array path."""
+    q = Rotation.random(random_state=4).as_quat(scalar_first=True)
+    q *= np.sign(q[0])  # w > 0 ...
+    q = -q  # ... then w < 0
+    out = np.zeros(4)
+    quat.positive(q, out=out)
+    np.testing.assert_array_equal(out, quat.positive(q[None, :])[0])
+    assert out[0] > 0.0
+    quat.positive(out, out=out)  # already positive: unchanged
+    np.testing.assert_array_equal(out, -q)
 
 
 def test_scalar_product_matches_the_array_one():

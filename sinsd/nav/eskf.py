@@ -657,26 +657,11 @@ class ErrorStateFilter:
         fx, fy, fz = fx - bx, fy - by, fz - bz
         # q ← q ⊗ exp(ω dt), renormalised.
         q = self.q_nb
-        q0, q1, q2, q3 = quat.mul_normalized_scalar(
+        qn = quat.mul_normalized_scalar(
             q.tolist(), quat.exp_scalar(ox * dt_s, oy * dt_s, oz * dt_s)
         )
-        q[0], q[1], q[2], q[3] = q0, q1, q2, q3
-        # C f, C the DCM of q (quat.to_dcm).
-        cx = (
-            (1.0 - 2.0 * (q2 * q2 + q3 * q3)) * fx
-            + 2.0 * (q1 * q2 - q0 * q3) * fy
-            + 2.0 * (q1 * q3 + q0 * q2) * fz
-        )
-        cy = (
-            2.0 * (q1 * q2 + q0 * q3) * fx
-            + (1.0 - 2.0 * (q1 * q1 + q3 * q3)) * fy
-            + 2.0 * (q2 * q3 - q0 * q1) * fz
-        )
-        cz = (
-            2.0 * (q1 * q3 - q0 * q2) * fx
-            + 2.0 * (q2 * q3 + q0 * q1) * fy
-            + (1.0 - 2.0 * (q1 * q1 + q2 * q2)) * fz
-        )
+        q[0], q[1], q[2], q[3] = qn
+        cx, cy, cz = quat.rotate_scalar(qn, fx, fy, fz)
         self._Cf_last = (cx, cy, cz)
         ux, uy, uz = self._u_f
         ax, ay, az = cx - ux, cy - uy, cz - uz

@@ -782,7 +782,7 @@ class Navigator:
         gap = dt_s > p.max_gap_s
         if not (gap or self._missed or ins.due()):
             # Between filter steps: the strapdown's state, the last filter step's flags.
-            _copy_positive(ins.q_nb, sol.q_nb)
+            quat.positive(ins.q_nb, out=sol.q_nb)
             _copy3(ins.omega_b, sol.omega_b_rad_s)
             _copy3(ins.v_n, sol.v_n_m_s)
             _copy3(ins.p_n, sol.p_n_m)
@@ -925,11 +925,3 @@ def _copy3(src: np.ndarray, dst: np.ndarray) -> None:
     """dst[:] = src for 3-vectors, without numpy's per-call cost."""
     x, y, z = src.tolist()
     dst[0], dst[1], dst[2] = x, y, z
-
-
-def _copy_positive(q: np.ndarray, out: np.ndarray) -> None:
-    """out[:] = q with a non-negative scalar part (quat.positive for one quaternion)."""
-    w, x, y, z = q.tolist()
-    if w < 0.0:
-        w, x, y, z = -w, -x, -y, -z
-    out[0], out[1], out[2], out[3] = w, x, y, z

@@ -64,6 +64,13 @@ def normalize(q: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
 
 def positive(q: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
     """The same rotation with w >= 0 (the published sign)."""
+    if out is not None and q.ndim == 1:
+        # One quaternion as Python floats: no numpy call per element (the hot path).
+        w, x, y, z = q.tolist()
+        if w < 0.0:
+            w, x, y, z = -w, -x, -y, -z
+        out[0], out[1], out[2], out[3] = w, x, y, z
+        return out
     if out is None:
         out = np.array(q, dtype=float, copy=True)
     elif out is not q:
@@ -121,6 +128,16 @@ def mul_normalized_scalar(
     n3 = p0 * q3 + p1 * q2 - p2 * q1 + p3 * q0
     k = 1.0 / math.sqrt(n0 * n0 + n1 * n1 + n2 * n2 + n3 * n3)
     return n0 * k, n1 * k, n2 * k, n3 * k
+
+
+def rotate_scalar(q: Sequence[float], x: float, y: float, z: float) -> tuple[float, float, float]:
+    """``rotate`` of (x, y, z) by the unit quaternion q (four floats): C(q) v in floats."""
+    w, a, b, c = q
+    return (
+        (1.0 - 2.0 * (b * b + c * c)) * x + 2.0 * (a * b - w * c) * y + 2.0 * (a * c + w * b) * z,
+        2.0 * (a * b + w * c) * x + (1.0 - 2.0 * (a * a + c * c)) * y + 2.0 * (b * c - w * a) * z,
+        2.0 * (a * c - w * b) * x + 2.0 * (b * c + w * a) * y + (1.0 - 2.0 * (a * a + b * b)) * z,
+    )
 
 
 def dcm_into_flat(w: float, x: float, y: float, z: float, out: np.ndarray) -> None:
