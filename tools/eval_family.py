@@ -20,7 +20,9 @@ so the truth is taken relative to its position then):
 * the share of samples whose horizontal error lies within 2σ of the reported
   ``p_var_m2`` (Mahalanobis distance² ≤ 4 with the per-axis variances, floored at
   1 mm²; 86.5 % for a consistent 2-D Gaussian) and the mean NEES of horizontal position
-  (2 if consistent);
+  (2 if consistent); the same share for the horizontal velocity against the filter's
+  velocity variance (floored at 1 (mm/s)²; error-state filter only) and its median NEES
+  (1.39 if consistent: a lower one is a pessimistic σ, which lets a false rest pass);
 * whether and when the run aligned, and how much path the alignment swallowed.
 
 Summaries by vehicle kind and by IMU rate give the median and the worst run. Seeds are
@@ -59,6 +61,10 @@ MIN_PATH_M = 1.0
 """Runs with less horizontal path than this have no % of path."""
 VAR_FLOOR_M2 = 1e-6
 """Position variance floor for the 2σ share and the NEES (the start, where both are 0)."""
+VAR_FLOOR_M2_S2 = 1e-6
+"""Velocity variance floor, likewise."""
+CHI2_2DOF_MEDIAN = 2.0 * math.log(2.0)
+"""Median of a χ² with two degrees of freedom: a consistent 2-D NEES."""
 
 METRICS: tuple[tuple[str, str, str], ...] = (
     # key, column title, which end is worse
@@ -68,6 +74,7 @@ METRICS: tuple[tuple[str, str, str], ...] = (
     ("heading_rms_deg", "heading RMS, °", "max"),
     ("within_2sigma_pct", "within 2σ, %", "min"),
     ("nees_mean", "NEES (mean, 2 if consistent)", "max"),
+    ("v_within_2sigma_pct", "velocity within 2σ, %", "min"),
 )
 
 
@@ -77,10 +84,14 @@ METRICS: tuple[tuple[str, str, str], ...] = (
 class _Collect:
     """Keeps the solution of every IMU sample in preallocated arrays."""
 
-    def __init__(self, n: int) -> None:
+    def __init__(self, n: int, nav: Navigator | None = None) -> None:
         self.k = 0
+        self.nav = nav
+        """Where the velocity variance is read (the error-state filter's P), if given."""
         self.t_ns = np.zeros(n, dtype=np.int64)
         self.q = np.zeros((n, 4))
+        self.v = np.zeros((n, 3))
+        self.v_var = np.full((n, 3), np.nan)
         self.p = np.zeros((n, 3))
         self.p_var = np.zeros((n, 3))
         self.flags = np.zeros(n, dtype=np.int64)
@@ -95,6 +106,10 @@ class _Collect:
         k = self.k
         self.t_ns[k] = sol.t_ns
         self.q[k] = sol.q_nb
+        self.v[k] = sol.v_n_m_s
+        nav = self.nav
+        if nav is not None and nav.params.filter == "eskf":
+            self.v_var[k] = np.diag(nav.ins.P)[3:6]
         self.p[k] = sol.p_n_m
         self.p_var[k] = sol.p_var_m2
         self.flags[k] = int(sol.flags)
@@ -137,8 +152,9 @@ def run_params(base: NavigatorParams, spec: ScenarioSpec) -> NavigatorParams:
 
 
 def navigate(run: FamilyRun, params: NavigatorParams) -> _Collect:
-    sink = _Collect(len(run.imu))
-    pipeline = Pipeline(Navigator(params), sink, imu_period_s=1.0 / run.spec.imu_rate_hz)
+    nav = Navigator(params)
+    sink = _Collect(len(run.imu), nav)
+    pipeline = Pipeline(nav, sink, imu_period_s=1.0 / run.spec.imu_rate_hz)
     pipeline.feed(run.samples())
     if sink.k != len(run.imu):
         raise RuntimeError(f"seed {run.spec.seed}: {len(run.imu) - sink.k} IMU samples dropped")
@@ -167,6 +183,7 @@ def metrics(run: FamilyRun, out: _Collect) -> dict[str, object]:
     if not aligned.any():
         rec |= {k: nan for k, _, _ in METRICS}
         rec |= {"final_m": nan, "path_m": nan, "path_in_alignment_m": nan, "align_end_s": nan}
+        rec["v_nees_median"] = nan
         return rec
     k0 = int(np.argmax(aligned))
     rel = run.p_n_m[:, :2] - run.p_n_m[k0, :2]
@@ -178,6 +195,9 @@ def metrics(run: FamilyRun, out: _Collect) -> dict[str, object]:
     var = np.maximum(out.p_var[k0:, :2], VAR_FLOOR_M2)
     d2 = np.sum(e * e / var, axis=1)
     att = attitude_errors_rad(out.q[k0:], run.q_nb[k0:])
+    ev = out.v[k0:, :2] - run.v_n_m_s[k0:, :2]
+    d2v = np.sum(ev * ev / np.maximum(out.v_var[k0:, :2], VAR_FLOOR_M2_S2), axis=1)
+    has_v = bool(np.isfinite(d2v).all())
     rec |= {
         "final_pct": 100.0 * final / path if path >= MIN_PATH_M else nan,
         "final_m": final,
@@ -187,6 +207,8 @@ def metrics(run: FamilyRun, out: _Collect) -> dict[str, object]:
         "heading_rms_deg": _rms_deg(att.heading_rad),
         "within_2sigma_pct": 100.0 * float(np.mean(d2 <= 4.0)),
         "nees_mean": float(np.mean(d2)),
+        "v_within_2sigma_pct": 100.0 * float(np.mean(d2v <= 4.0)) if has_v else nan,
+        "v_nees_median": float(np.median(d2v)) if has_v else nan,
         "align_end_s": float(run.t_s[k0]),
         "path_in_alignment_m": before,
     }
@@ -265,7 +287,7 @@ def _summary_table(title: str, summary: dict[str, dict[str, object]]) -> str:
         for m, _, _ in METRICS:
             v = s[m]
             assert isinstance(v, dict)
-            d = 1 if m in ("within_2sigma_pct",) else 2
+            d = 1 if m in ("within_2sigma_pct", "v_within_2sigma_pct") else 2
             row.append(f"{_fmt(v['median'], d)} / {_fmt(v['worst'], d)}")
         rows.append(row)
     return _table(header, rows)
@@ -298,6 +320,8 @@ def markdown_report(report: dict[str, object]) -> str:
             "heading °",
             "2σ %",
             "NEES",
+            "v 2σ %",
+            "v NEES (median)",
             "features",
         ],
         [
@@ -316,6 +340,8 @@ def markdown_report(report: dict[str, object]) -> str:
                 _fmt(r["heading_rms_deg"], 3),
                 _fmt(r["within_2sigma_pct"], 0),
                 _fmt(r["nees_mean"], 1),
+                _fmt(r["v_within_2sigma_pct"], 0),
+                _fmt(r["v_nees_median"], 2),
                 ", ".join(r["features"]),  # type: ignore[arg-type]
             ]
             for r in records

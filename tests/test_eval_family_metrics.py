@@ -1,0 +1,78 @@
+"""tools/eval_family.py's consistency figures against the χ² distribution, on synthetic
+runs whose errors are drawn with a known spread."""
+
+from __future__ import annotations
+
+import math
+import sys
+from pathlib import Path
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tools"))
+
+import eval_family
+
+from sinsd.samples import NavFlags
+
+N = 20000
+
+
+def _synthetic(sigma_true: float, sigma_reported: float, *, velocity_variance: bool = True):
+    """A straight 1 m/s run whose estimates err by N(0, sigma_true²) per horizontal axis
+    and report sigma_reported."""
+    rng = np.random.default_rng(7)
+    t = np.arange(N) * 0.01
+    p_true = np.zeros((N, 3))
+    p_true[:, 0] = t
+    v_true = np.zeros((N, 3))
+    v_true[:, 0] = 1.0
+    q = np.tile([1.0, 0.0, 0.0, 0.0], (N, 1))
+    spec = SimpleNamespace(
+        seed=1,
+        kind="chair",
+        imu_rate_hz=100.0,
+        mag_rate_hz=50.0,
+        duration_s=t[-1],
+        initial_rest_s=0.0,
+        features=(),
+    )
+    run = SimpleNamespace(spec=spec, t_s=t, p_n_m=p_true, v_n_m_s=v_true, q_nb=q)
+    out = eval_family._Collect(N)
+    out.k = N
+    out.flags[:] = int(NavFlags.ALIGNED)
+    out.q[:] = q
+    out.p[:] = p_true
+    out.p[:, :2] += rng.normal(0.0, sigma_true, (N, 2))
+    out.p[0] = p_true[0]  # dead reckoning starts at the truth
+    out.p_var[:] = sigma_reported**2
+    out.v[:] = v_true
+    out.v[:, :2] += rng.normal(0.0, sigma_true, (N, 2))
+    if velocity_variance:
+        out.v_var[:] = sigma_reported**2
+    return run, out
+
+
+def test_a_consistent_spread_gives_the_chi2_figures():
+    rec = eval_family.metrics(*_synthetic(0.1, 0.1))
+    chi2_2dof_within_2sigma = 100.0 * (1.0 - math.exp(-2.0))  # 86.5 %
+    assert rec["within_2sigma_pct"] == pytest.approx(chi2_2dof_within_2sigma, abs=1.0)
+    assert rec["v_within_2sigma_pct"] == pytest.approx(chi2_2dof_within_2sigma, abs=1.0)
+    assert rec["nees_mean"] == pytest.approx(2.0, rel=0.05)
+    assert rec["v_nees_median"] == pytest.approx(2.0 * math.log(2.0), rel=0.05)
+
+
+def test_a_pessimistic_velocity_sigma_shows_in_the_median_nees():
+    """σ reported three times the error's: the NEES falls by 9, every sample within 2σ."""
+    rec = eval_family.metrics(*_synthetic(0.1, 0.3))
+    assert rec["v_nees_median"] == pytest.approx(2.0 * math.log(2.0) / 9.0, rel=0.05)
+    assert rec["v_within_2sigma_pct"] > 99.9
+
+
+def test_without_a_velocity_variance_there_is_no_velocity_figure():
+    """The article's filter publishes none: NaN, not a score."""
+    rec = eval_family.metrics(*_synthetic(0.1, 0.1, velocity_variance=False))
+    assert math.isnan(rec["v_within_2sigma_pct"]) and math.isnan(rec["v_nees_median"])
+    assert rec["within_2sigma_pct"] == pytest.approx(86.5, abs=1.0)
