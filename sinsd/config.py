@@ -1011,7 +1011,7 @@ def example_toml(set_keys: Mapping[str, Any] = SERVICE_EXAMPLE) -> str:
                     if key.field in v
                 )
                 doc += f" (profile; {presets})" if presets else " (profile)"
-            if key.part.cls is EskfParams and key.field in VEHICLE_KEYS:
+            if key.part.cls is EskfParams and any(key.field in v for v in VEHICLE_KINDS.values()):
                 kinds = ", ".join(
                     f"{k}: {_toml_value(_show(key, v[key.field]))}"
                     for k, v in VEHICLE_KINDS.items()

@@ -320,6 +320,21 @@ def test_vehicle_kind_presets_the_constraints_it_does_not_override():
         config.from_mapping({"vehicle": {"kind": "boat"}})
 
 
+def test_a_vehicle_kind_presets_the_acceleration_error_an_eskf_key_overrides():
+    """The vehicles' smooth motion leaves less unmodelled acceleration than a hand's; the
+    kind presets it in [eskf], where a value given wins, and the generated file says so."""
+    mapping = config.from_mapping
+    assert mapping({"vehicle": {"kind": "chair"}}).navigation.eskf.acc_rate_error == 0.01
+    assert mapping({"vehicle": {"kind": "wheeled"}}).navigation.eskf.acc_rate_error == 0.01
+    assert mapping({"vehicle": {"kind": "handheld"}}).navigation.eskf.acc_rate_error == 0.1
+    assert config.load(None).navigation.eskf.acc_rate_error == 0.1
+    given = mapping({"vehicle": {"kind": "chair"}, "eskf": {"acc_rate_error": 0.05}})
+    assert given.navigation.eskf.acc_rate_error == 0.05
+    again = config.override(given, "vehicle.kind", "wheeled")
+    assert again.navigation.eskf.acc_rate_error == 0.05
+    assert "(kind; chair: 0.01, wheeled: 0.01)" in " ".join(config.example_toml().split())
+
+
 def test_an_override_leaves_the_other_keys_as_they_were(tmp_path):
     """override() parses the document again: its angles must still be in degrees and its
     relative paths relative to the file (they were converted twice once)."""

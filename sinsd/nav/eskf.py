@@ -317,6 +317,7 @@ VEHICLE_KINDS: dict[str, dict[str, bool | float]] = {
         "mag_tilt": False,
         "rest_sway_max_rad": 3.0 * DEG,
         "acc_excess_weight": 1.0,
+        "acc_rate_error": 0.01,
     },
     "wheeled": {
         "planar": True,
@@ -324,6 +325,7 @@ VEHICLE_KINDS: dict[str, dict[str, bool | float]] = {
         "mag_tilt": False,
         "acc_excess_weight": 1.0,
         "rest_glide_max_s": 600.0,
+        "acc_rate_error": 0.01,
     },
 }
 """What ``[vehicle] kind`` presets over the defaults (keys left unset): ``generic`` no
@@ -332,7 +334,9 @@ constraint; ``handheld`` a device that stays within arm's reach (zero-mean veloc
 any way; it may sway where it stands, so a rest may begin rotating); ``wheeled`` a
 robot on wheels that do not slip sideways (planar and non-holonomic, the IMU near the
 wheel axle; its motion controller may hold a speed for minutes, so a long glide is no
-sign of a stop). Both vehicles' lasting horizontal accelerations weigh the gravity down."""
+sign of a stop). Both vehicles' lasting horizontal accelerations weigh the gravity down,
+and their smooth accelerations leave little unmodelled (``[eskf] acc_rate_error`` 0.01:
+the chip's scale factor and misalignment; a hand's fast motion needs the default 0.1)."""
 
 
 def _dot(a: np.ndarray, b: np.ndarray) -> float:
