@@ -321,18 +321,21 @@ def test_vehicle_kind_presets_the_constraints_it_does_not_override():
 
 
 def test_a_vehicle_kind_presets_the_acceleration_error_an_eskf_key_overrides():
-    """The vehicles' smooth motion leaves less unmodelled acceleration than a hand's; the
-    kind presets it in [eskf], where a value given wins, and the generated file says so."""
+    """A motion-controlled robot leaves less unmodelled acceleration than a hand or a
+    pusher; the kind presets it in [eskf], where a value given wins, and the generated
+    file says so."""
     mapping = config.from_mapping
-    assert mapping({"vehicle": {"kind": "chair"}}).navigation.eskf.acc_rate_error == 0.01
     assert mapping({"vehicle": {"kind": "wheeled"}}).navigation.eskf.acc_rate_error == 0.01
-    assert mapping({"vehicle": {"kind": "handheld"}}).navigation.eskf.acc_rate_error == 0.1
+    for kind in ("chair", "handheld", "generic"):
+        assert mapping({"vehicle": {"kind": kind}}).navigation.eskf.acc_rate_error == 0.1
     assert config.load(None).navigation.eskf.acc_rate_error == 0.1
-    given = mapping({"vehicle": {"kind": "chair"}, "eskf": {"acc_rate_error": 0.05}})
+    given = mapping({"vehicle": {"kind": "wheeled"}, "eskf": {"acc_rate_error": 0.05}})
     assert given.navigation.eskf.acc_rate_error == 0.05
-    again = config.override(given, "vehicle.kind", "wheeled")
+    again = config.override(given, "vehicle.kind", "chair")
     assert again.navigation.eskf.acc_rate_error == 0.05
-    assert "(kind; chair: 0.01, wheeled: 0.01)" in " ".join(config.example_toml().split())
+    assert "(kind; wheeled: 0.01)" in " ".join(config.example_toml().split())
+    chair = mapping({"vehicle": {"kind": "chair"}}).navigation.eskf
+    assert chair.rest_glide_max_s == 10.0
 
 
 def test_an_override_leaves_the_other_keys_as_they_were(tmp_path):

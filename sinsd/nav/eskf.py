@@ -272,8 +272,9 @@ class EskfParams:
         gt=0,
         doc="the longest a vehicle rolls with no measurable acceleration or vibration: a "
         "rest proposed this long without a break, the gyro quiet throughout, is taken even "
-        "against the filter's velocity, as a reset of the velocity alone (a pushed chair "
-        "slows within seconds; a robot under a motion controller cruises for minutes)",
+        "against the filter's velocity, as a reset of the velocity alone (a hand-held "
+        "device stops within seconds, a pushed chair within some more; a robot under a "
+        "motion controller cruises for minutes)",
     )
     rest_acc_tau_s: float = param(
         0.2,
@@ -317,7 +318,7 @@ VEHICLE_KINDS: dict[str, dict[str, bool | float]] = {
         "mag_tilt": False,
         "rest_sway_max_rad": 3.0 * DEG,
         "acc_excess_weight": 1.0,
-        "acc_rate_error": 0.01,
+        "rest_glide_max_s": 10.0,
     },
     "wheeled": {
         "planar": True,
@@ -334,9 +335,11 @@ constraint; ``handheld`` a device that stays within arm's reach (zero-mean veloc
 any way; it may sway where it stands, so a rest may begin rotating); ``wheeled`` a
 robot on wheels that do not slip sideways (planar and non-holonomic, the IMU near the
 wheel axle; its motion controller may hold a speed for minutes, so a long glide is no
-sign of a stop). Both vehicles' lasting horizontal accelerations weigh the gravity down,
-and their smooth accelerations leave little unmodelled (``[eskf] acc_rate_error`` 0.01:
-the chip's scale factor and misalignment; a hand's fast motion needs the default 0.1)."""
+sign of a stop; its accelerations are smooth and leave little unmodelled: ``[eskf]
+acc_rate_error`` 0.01, the chip's scale factor and misalignment, where a hand's or a
+pusher's motion needs the default 0.1). A pushed chair may hold a gentle speed for
+some seconds (``rest_glide_max_s`` 10 s). Both vehicles' lasting horizontal
+accelerations weigh the gravity down."""
 
 
 def _dot(a: np.ndarray, b: np.ndarray) -> float:
