@@ -63,8 +63,6 @@ VAR_FLOOR_M2 = 1e-6
 """Position variance floor for the 2σ share and the NEES (the start, where both are 0)."""
 VAR_FLOOR_M2_S2 = 1e-6
 """Velocity variance floor, likewise."""
-CHI2_2DOF_MEDIAN = 2.0 * math.log(2.0)
-"""Median of a χ² with two degrees of freedom: a consistent 2-D NEES."""
 
 METRICS: tuple[tuple[str, str, str], ...] = (
     # key, column title, which end is worse
@@ -75,6 +73,7 @@ METRICS: tuple[tuple[str, str, str], ...] = (
     ("within_2sigma_pct", "within 2σ, %", "min"),
     ("nees_mean", "NEES (mean, 2 if consistent)", "max"),
     ("v_within_2sigma_pct", "velocity within 2σ, %", "min"),
+    ("v_nees_median", "velocity NEES (median, 1.39 if consistent)", "max"),
 )
 
 
@@ -183,7 +182,6 @@ def metrics(run: FamilyRun, out: _Collect) -> dict[str, object]:
     if not aligned.any():
         rec |= {k: nan for k, _, _ in METRICS}
         rec |= {"final_m": nan, "path_m": nan, "path_in_alignment_m": nan, "align_end_s": nan}
-        rec["v_nees_median"] = nan
         return rec
     k0 = int(np.argmax(aligned))
     rel = run.p_n_m[:, :2] - run.p_n_m[k0, :2]
