@@ -1017,7 +1017,7 @@ def example_toml(set_keys: Mapping[str, Any] = SERVICE_EXAMPLE) -> str:
                     for k, v in VEHICLE_KINDS.items()
                     if key.field in v
                 )
-                doc += f" (kind; {kinds})" if kinds else ""
+                doc += f" (kind; {kinds})"
             lines.append(assign)
             lines += wrap.wrap(doc)
     return "\n".join(lines) + "\n"

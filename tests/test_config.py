@@ -333,9 +333,14 @@ def test_a_vehicle_kind_presets_the_acceleration_error_an_eskf_key_overrides():
     assert given.navigation.eskf.acc_rate_error == 0.05
     again = config.override(given, "vehicle.kind", "chair")
     assert again.navigation.eskf.acc_rate_error == 0.05
-    assert "(kind; wheeled: 0.01)" in " ".join(config.example_toml().split())
+    comments = " ".join(line.lstrip("# ") for line in config.example_toml().splitlines())
+    assert "(kind; wheeled: 0.01)" in " ".join(comments.split())
+    plain = config.override(mapping({"vehicle": {"kind": "wheeled"}}), "vehicle.kind", "chair")
+    assert plain.navigation.eskf.acc_rate_error == 0.1  # the preset goes with the kind
     chair = mapping({"vehicle": {"kind": "chair"}}).navigation.eskf
     assert chair.rest_glide_max_s == 10.0
+    mine = mapping({"vehicle": {"kind": "chair", "rest_glide_max_s": 3.0}}).navigation.eskf
+    assert mine.rest_glide_max_s == 3.0
 
 
 def test_an_override_leaves_the_other_keys_as_they_were(tmp_path):

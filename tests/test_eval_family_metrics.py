@@ -76,3 +76,38 @@ def test_without_a_velocity_variance_there_is_no_velocity_figure():
     rec = eval_family.metrics(*_synthetic(0.1, 0.1, velocity_variance=False))
     assert math.isnan(rec["v_within_2sigma_pct"]) and math.isnan(rec["v_nees_median"])
     assert rec["within_2sigma_pct"] == pytest.approx(86.5, abs=1.0)
+
+
+def test_the_velocity_variance_is_the_filters_own_and_only_the_error_state_filters():
+    """_Collect reads P's velocity block from the error-state filter; the article's filter
+    has none (NaN)."""
+    from sinsd.nav.eskf import ErrorStateFilter, EskfParams
+    from sinsd.samples import NavSolution
+
+    ins = ErrorStateFilter(EskfParams())
+    ins.P[np.diag_indices(15)] = np.arange(1.0, 16.0)
+    sol = NavSolution()
+    for name, want in (("eskf", [4.0, 5.0, 6.0]), ("article", [math.nan] * 3)):
+        nav = SimpleNamespace(params=SimpleNamespace(filter=name), ins=ins)
+        out = eval_family._Collect(1, nav)
+        out.solution(sol, None)
+        np.testing.assert_array_equal(out.v_var[0], want)
+
+
+def test_a_diverged_velocity_counts_outside_its_bounds():
+    run, out = _synthetic(0.1, 0.1)
+    out.v[N // 2 :] = np.nan
+    rec = eval_family.metrics(run, out)
+    assert rec["v_within_2sigma_pct"] == pytest.approx(0.5 * 86.5, abs=1.0)
+    assert math.isinf(rec["v_nees_median"]) or rec["v_nees_median"] > 10.0
+
+
+def test_the_worst_nees_is_the_farthest_from_consistency_either_way():
+    """A pessimistic run (NEES 0.01) is worse than a slightly confident one (3)."""
+    runs = [
+        {"seed": s, "kind": "chair", "aligned": True, "v_nees_median": v}
+        | {m: 1.0 for m, _, _ in eval_family.METRICS if m != "v_nees_median"}
+        for s, v in ((1, 1.4), (2, 0.01), (3, 3.0))
+    ]
+    summary = eval_family.summarise(runs, "kind")["chair"]["v_nees_median"]
+    assert summary["worst_seed"] == 2 and summary["worst"] == 0.01

@@ -64,16 +64,17 @@ VAR_FLOOR_M2 = 1e-6
 VAR_FLOOR_M2_S2 = 1e-6
 """Velocity variance floor, likewise."""
 
-METRICS: tuple[tuple[str, str, str], ...] = (
-    # key, column title, which end is worse
+METRICS: tuple[tuple[str, str, str | float], ...] = (
+    # key, column title, which end is worse: "max", "min", or the consistent value (the
+    # worst run is the farthest from it by ratio: too pessimistic or too confident)
     ("final_pct", "final error, % of path", "max"),
     ("rmse_m", "horizontal RMSE, m", "max"),
     ("tilt_rms_deg", "tilt RMS, °", "max"),
     ("heading_rms_deg", "heading RMS, °", "max"),
     ("within_2sigma_pct", "within 2σ, %", "min"),
-    ("nees_mean", "NEES (mean, 2 if consistent)", "max"),
+    ("nees_mean", "NEES (mean, 2 if consistent)", 2.0),
     ("v_within_2sigma_pct", "velocity within 2σ, %", "min"),
-    ("v_nees_median", "velocity NEES (median, 1.39 if consistent)", "max"),
+    ("v_nees_median", "velocity NEES (median, 1.39 if consistent)", 2.0 * math.log(2.0)),
 )
 
 
@@ -108,7 +109,7 @@ class _Collect:
         self.v[k] = sol.v_n_m_s
         nav = self.nav
         if nav is not None and nav.params.filter == "eskf":
-            self.v_var[k] = np.diag(nav.ins.P)[3:6]
+            nav.ins.velocity_variance_n(self.v_var[k])
         self.p[k] = sol.p_n_m
         self.p_var[k] = sol.p_var_m2
         self.flags[k] = int(sol.flags)
@@ -193,9 +194,12 @@ def metrics(run: FamilyRun, out: _Collect) -> dict[str, object]:
     var = np.maximum(out.p_var[k0:, :2], VAR_FLOOR_M2)
     d2 = np.sum(e * e / var, axis=1)
     att = attitude_errors_rad(out.q[k0:], run.q_nb[k0:])
+    # A filter without a velocity variance has no figure; a diverged one (NaN) counts as
+    # outside every bound, not as missing.
+    has_v = not np.isnan(out.v_var[k0:]).all()
     ev = out.v[k0:, :2] - run.v_n_m_s[k0:, :2]
     d2v = np.sum(ev * ev / np.maximum(out.v_var[k0:, :2], VAR_FLOOR_M2_S2), axis=1)
-    has_v = bool(np.isfinite(d2v).all())
+    d2v[~np.isfinite(d2v)] = np.inf
     rec |= {
         "final_pct": 100.0 * final / path if path >= MIN_PATH_M else nan,
         "final_m": final,
@@ -241,9 +245,10 @@ def _json_safe(x: object) -> object:
 # --- summaries and tables -----------------------------------------------------------------
 
 
-def _finite(values: list[object]) -> np.ndarray:
+def _defined(values: list[object]) -> np.ndarray:
+    """The numbers, NaN (undefined) left out; an infinity (a diverged run) kept."""
     a = np.array([v for v in values if isinstance(v, float | int)], dtype=float)
-    return a[np.isfinite(a)]
+    return a[~np.isnan(a)]
 
 
 def summarise(records: list[dict[str, object]], key: str) -> dict[str, dict[str, object]]:
@@ -254,12 +259,17 @@ def summarise(records: list[dict[str, object]], key: str) -> dict[str, dict[str,
         rs = [r for r in records if r[key] == g]
         s: dict[str, object] = {"runs": len(rs), "aligned": sum(bool(r["aligned"]) for r in rs)}
         for m, _, worse in METRICS:
-            a = _finite([r[m] for r in rs])
+            a = _defined([r[m] for r in rs])
             if a.size == 0:
                 s[m] = {"median": math.nan, "worst": math.nan, "worst_seed": None}
                 continue
-            i = int(np.argmax(a) if worse == "max" else np.argmin(a))
-            seeds = [r["seed"] for r in rs if np.isfinite(float(r[m]))]  # type: ignore[arg-type]
+            if worse == "max":
+                i = int(np.argmax(a))
+            elif worse == "min":
+                i = int(np.argmin(a))
+            else:
+                i = int(np.argmax(np.abs(np.log(np.maximum(a, 1e-300) / float(worse)))))
+            seeds = [r["seed"] for r in rs if not math.isnan(float(r[m]))]  # type: ignore[arg-type]
             s[m] = {"median": float(np.median(a)), "worst": float(a[i]), "worst_seed": seeds[i]}
         out[str(int(g) if isinstance(g, float) else g)] = s
     return out

@@ -332,14 +332,15 @@ VEHICLE_KINDS: dict[str, dict[str, bool | float]] = {
 """What ``[vehicle] kind`` presets over the defaults (keys left unset): ``generic`` no
 constraint; ``handheld`` a device that stays within arm's reach (zero-mean velocity,
 0.5 m/s); ``chair`` a pushed chair on a floor (no vertical velocity; casters turn it
-any way; it may sway where it stands, so a rest may begin rotating); ``wheeled`` a
-robot on wheels that do not slip sideways (planar and non-holonomic, the IMU near the
-wheel axle; its motion controller may hold a speed for minutes, so a long glide is no
-sign of a stop; its accelerations are smooth and leave little unmodelled: ``[eskf]
+any way; it may sway where it stands, so a rest may begin rotating; a gentle push may
+keep it rolling for some seconds, ``rest_glide_max_s`` 10 s); ``wheeled`` a robot on
+wheels that do not slip sideways (planar and non-holonomic, the IMU near the wheel
+axle; its motion controller may hold a speed for minutes, so a long glide is no sign
+of a stop; its accelerations are smooth and leave little unmodelled: ``[eskf]
 acc_rate_error`` 0.01, the chip's scale factor and misalignment, where a hand's or a
-pusher's motion needs the default 0.1). A pushed chair may hold a gentle speed for
-some seconds (``rest_glide_max_s`` 10 s). Both vehicles' lasting horizontal
-accelerations weigh the gravity down."""
+pusher's motion needs the default 0.1). Both vehicles' lasting horizontal
+accelerations weigh the gravity down; a kind may preset ``[eskf]`` keys too, and a
+value the file gives wins."""
 
 
 def _dot(a: np.ndarray, b: np.ndarray) -> float:
@@ -1250,6 +1251,11 @@ class ErrorStateFilter:
     def attitude_variance_n(self, out: np.ndarray) -> np.ndarray:
         for i in range(3):
             out[i] = self.P[i, i]
+        return out
+
+    def velocity_variance_n(self, out: np.ndarray) -> np.ndarray:
+        for i in range(3):
+            out[i] = self.P[3 + i, 3 + i]
         return out
 
     def position_variance_n(self, out: np.ndarray) -> np.ndarray:

@@ -64,7 +64,7 @@ def normalize(q: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
 
 def positive(q: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
     """The same rotation with w >= 0 (the published sign)."""
-    if out is not None and q.ndim == 1:
+    if out is not None and out.ndim == 1 and np.ndim(q) == 1:
         # One quaternion as Python floats: no numpy call per element (the hot path).
         w, x, y, z = q.tolist()
         if w < 0.0:
