@@ -111,3 +111,23 @@ def test_the_worst_nees_is_the_farthest_from_consistency_either_way():
     ]
     summary = eval_family.summarise(runs, "kind")["chair"]["v_nees_median"]
     assert summary["worst_seed"] == 2 and summary["worst"] == 0.01
+
+
+def test_the_summaries_give_the_mean_and_the_goal_shares_per_kind_and_overall():
+    """Shares of runs within 1 % and 3 % of path; runs without a path left out of them."""
+    pct = {1: ("chair", 0.5), 2: ("chair", 2.0), 3: ("chair", 9.5), 4: ("wheeled", 1.0)}
+    runs = [
+        {"seed": s, "kind": k, "aligned": True, "final_pct": p}
+        | {m: 1.0 for m, _, _ in eval_family.METRICS if m != "final_pct"}
+        for s, (k, p) in pct.items()
+    ] + [
+        {"seed": 5, "kind": "wheeled", "aligned": True}
+        | dict.fromkeys((m for m, _, _ in eval_family.METRICS), math.nan)
+    ]
+    s = eval_family.summarise(runs, "kind") | eval_family.summarise(runs, None)
+    assert s["chair"]["final_pct"]["mean"] == pytest.approx(4.0)
+    assert s["chair"]["within_1pct_runs"] == pytest.approx(100.0 / 3.0)
+    assert s["chair"]["within_3pct_runs"] == pytest.approx(200.0 / 3.0)
+    assert s["wheeled"]["runs"] == 2 and s["wheeled"]["within_1pct_runs"] == 100.0
+    assert s["all"]["runs"] == 5 and s["all"]["within_3pct_runs"] == 75.0
+    assert s["all"]["final_pct"]["worst"] == 9.5 and s["all"]["final_pct"]["worst_seed"] == 3

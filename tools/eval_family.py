@@ -25,7 +25,8 @@ so the truth is taken relative to its position then):
   (1.39 if consistent: a lower one is a pessimistic σ, which lets a false rest pass);
 * whether and when the run aligned, and how much path the alignment swallowed.
 
-Summaries by vehicle kind and by IMU rate give the median and the worst run. Seeds are
+Summaries by vehicle kind (and over all runs) and by IMU rate give the median, the mean
+and the worst run, and the share of runs that end within 1 % and 3 % of their path. Seeds are
 fixed: a rerun gives the same numbers. Use ``--set dev`` while developing; the report
 set is for reporting, never for tuning (see ``sinsd.sim.family``).
 
@@ -251,17 +252,27 @@ def _defined(values: list[object]) -> np.ndarray:
     return a[~np.isnan(a)]
 
 
-def summarise(records: list[dict[str, object]], key: str) -> dict[str, dict[str, object]]:
-    """Median and worst of each metric per value of ``key`` (kind or IMU rate)."""
+GOAL_PCTS = (1.0, 3.0)
+"""The issue's goals for the final error, % of path: the share of runs within each."""
+
+
+def summarise(records: list[dict[str, object]], key: str | None) -> dict[str, dict[str, object]]:
+    """Median, mean and worst of each metric per value of ``key`` (kind or IMU rate; None:
+    one group, "all"), and the share of runs whose final error is within each goal."""
     out: dict[str, dict[str, object]] = {}
-    groups = sorted({r[key] for r in records}, key=lambda g: (str(type(g)), g))
+    nan = math.nan
+    groups = ["all"] if key is None else sorted({r[key] for r in records}, key=_group_order)
     for g in groups:
-        rs = [r for r in records if r[key] == g]
+        rs = records if key is None else [r for r in records if r[key] == g]
         s: dict[str, object] = {"runs": len(rs), "aligned": sum(bool(r["aligned"]) for r in rs)}
+        final = _defined([r["final_pct"] for r in rs])
+        for goal in GOAL_PCTS:
+            share = 100.0 * float(np.mean(final <= goal)) if final.size else math.nan
+            s[f"within_{goal:g}pct_runs"] = share
         for m, _, worse in METRICS:
             a = _defined([r[m] for r in rs])
             if a.size == 0:
-                s[m] = {"median": math.nan, "worst": math.nan, "worst_seed": None}
+                s[m] = {"median": nan, "mean": nan, "worst": nan, "worst_seed": None}
                 continue
             if worse == "max":
                 i = int(np.argmax(a))
@@ -270,9 +281,18 @@ def summarise(records: list[dict[str, object]], key: str) -> dict[str, dict[str,
             else:
                 i = int(np.argmax(np.abs(np.log(np.maximum(a, 1e-300) / float(worse)))))
             seeds = [r["seed"] for r in rs if not math.isnan(float(r[m]))]  # type: ignore[arg-type]
-            s[m] = {"median": float(np.median(a)), "worst": float(a[i]), "worst_seed": seeds[i]}
+            s[m] = {
+                "median": float(np.median(a)),
+                "mean": float(np.mean(a)),
+                "worst": float(a[i]),
+                "worst_seed": seeds[i],
+            }
         out[str(int(g) if isinstance(g, float) else g)] = s
     return out
+
+
+def _group_order(g: object) -> tuple[str, object]:
+    return (str(type(g)), g)
 
 
 def _fmt(x: object, digits: int = 2) -> str:
@@ -288,15 +308,22 @@ def _table(header: list[str], rows: list[list[str]]) -> str:
 
 
 def _summary_table(title: str, summary: dict[str, dict[str, object]]) -> str:
-    header = [title, "runs", "aligned"] + [f"{t} (median / worst)" for _, t, _ in METRICS]
+    header = [title, "runs", "aligned"]
+    header += [f"runs within {g:g} % of path" for g in GOAL_PCTS]
+    header += [
+        f"{t} (median / mean / worst)" if m == "final_pct" else f"{t} (median / worst)"
+        for m, t, _ in METRICS
+    ]
     rows = []
     for g, s in summary.items():
         row = [g, str(s["runs"]), str(s["aligned"])]
+        row += [f"{_fmt(s[f'within_{goal:g}pct_runs'], 0)} %" for goal in GOAL_PCTS]
         for m, _, _ in METRICS:
             v = s[m]
             assert isinstance(v, dict)
             d = 1 if m in ("within_2sigma_pct", "v_within_2sigma_pct") else 2
-            row.append(f"{_fmt(v['median'], d)} / {_fmt(v['worst'], d)}")
+            mean = f" / {_fmt(v['mean'], d)}" if m == "final_pct" else ""
+            row.append(f"{_fmt(v['median'], d)}{mean} / {_fmt(v['worst'], d)}")
         rows.append(row)
     return _table(header, rows)
 
@@ -441,7 +468,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         "seeds_text": args.seeds or f"{seeds_range.start}–{seeds_range.stop - 1}",
         "config": config_path or "defaults",
         "runs": records,
-        "by_kind": summarise(records, "kind"),
+        "by_kind": summarise(records, "kind") | summarise(records, None),
         "by_rate": summarise(records, "imu_rate_hz"),
         "wall_s": wall,
         "cpu_s": cpu,
