@@ -26,7 +26,7 @@ from sinsd.nav.eskf import (
     chi2_quantile,
 )
 from sinsd.nav.navigator import Navigator, NavigatorParams
-from sinsd.samples import NavFlags
+from sinsd.samples import ImuSample, NavFlags
 
 G = synthetic.G
 
@@ -790,3 +790,44 @@ def test_an_injection_moves_the_low_passed_acceleration_as_the_corrected_state_w
     f_end = f._f_m
     want = quat.to_dcm(f.q_nb) @ (f_end - f.b_a) - f.u_n
     np.testing.assert_allclose(f._a_lp, want, atol=1e-6)
+
+
+
+def test_a_gentle_start_swallowed_by_a_rest_leaves_the_gyro_bias_alone():
+    """Development seed 161 (a chair at 100 Hz): the first push's acceleration grows from
+    zero at 0.015 m/s³, and the stationary detector sees it only after a second, while
+    the rest's zero velocity, zero rate and gravity go on. Its specific force turns off
+    the vertical meanwhile as if the chair tilted at 0.09 °/s, which the gyro denies: the
+    gyro bias must not take it (it took 0.05 °/s when the rest's gravity could teach it,
+    and tilted the filter at that rate for the two minutes the chair then moved)."""
+    from sinsd import config
+    from sinsd.pipeline import NullSink, Pipeline
+    from sinsd.sim.family import DEV_SEEDS, draw, render
+
+    assert 161 in DEV_SEEDS
+    spec = draw(161)
+    run = render(spec)
+    assert spec.kind == "chair" and spec.imu_rate_hz == 100.0
+    soft, hard = spec.mag_errors.ideal_calibration()
+    params = dataclasses.replace(
+        config.override(config.load(None), "vehicle.kind", "chair").navigation,
+        C_bs_imu=np.array(spec.C_bs_imu),
+        C_bs_mag=np.array(spec.C_bs_mag),
+        mag_hard_iron_uT=hard,
+        mag_soft_iron=soft,
+    )
+    nav = Navigator(params)
+    end = int(np.searchsorted(run.t_s, 30.0))
+    pipe = Pipeline(nav, NullSink(), imu_period_s=0.01)
+    n = 0
+    for x in run.samples():
+        if isinstance(x, ImuSample):
+            pipe.imu(x)
+            n += 1
+            if n >= end:
+                break
+        else:
+            pipe.mag(x)
+    true_b = np.array(spec.C_bs_imu) @ run.gyro_bias_s_rad_s[n - 1]
+    err_deg_s = np.degrees(nav.ins.b_g - true_b)
+    assert np.max(np.abs(err_deg_s[:2])) < 0.025

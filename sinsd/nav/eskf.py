@@ -53,6 +53,7 @@ TH, VEL, POS, BG, BA = (slice(3 * i, 3 * i + 3) for i in range(5))
 """Error-state slots: attitude (nav axes), velocity, position, gyro bias, accel bias."""
 N_ERR = 15
 _BA_ONLY = (BA,)
+_BG_ONLY = (BG,)
 
 
 def chi2_quantile(p: float, k: int) -> float:
@@ -930,7 +931,14 @@ class ErrorStateFilter:
         # the sensor) looks exactly like accelerometer bias: only rests teach the bias.
         # (Velocity and position left alone too lost on the development seeds: through
         # the tilt–velocity correlation the level corrects the velocity it tilted.)
-        ok = self._update(u, self._gate[3], consider=() if at_rest else _BA_ONLY)
+        # At a rest the level teaches no gyro bias: a motion that begins gently turns the
+        # specific force as a tilt would for the second or so before the detector sees
+        # it, and this measurement, tight at a rest, would take that for a gyro bias and
+        # tilt the filter at its rate all through the motion that follows (dev seed 161:
+        # 0.05 °/s). The rest's zero rate measures the bias directly and its zero
+        # velocity through the tilt, loosely (dev seeds 0–199: chairs 15.0 → 7.0 % mean,
+        # worst 437 → 60 %; every leave-one-out fold over the vehicles chose it).
+        ok = self._update(u, self._gate[3], consider=_BG_ONLY if at_rest else _BA_ONLY)
         self.counters.acc_used += ok
         self.counters.acc_downweighted += not ok
         return ok
