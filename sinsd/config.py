@@ -249,11 +249,19 @@ class DaemonConfig:
         doc="where a calibration or overrides set over zenoh persist; empty: "
         "$STATE_DIRECTORY (systemd), else $XDG_STATE_HOME/sinsd or ~/.local/state/sinsd",
     )
+    sampler: str = param(
+        "process",
+        choices=("process", "inline"),
+        doc="where the chips are read: process (a process of its own, which neither the "
+        "navigator nor the publishers can hold up: 2 kHz without a miss) or inline (the "
+        "daemon's loop, one process: a single-core board, or tests that reach into the "
+        "simulated world)",
+    )
     sched_priority: int = param(
-        0, ge=0, le=99, doc="SCHED_FIFO priority of the sampling thread; 0: SCHED_OTHER"
+        0, ge=0, le=99, doc="SCHED_FIFO priority of the sampling loop; 0: SCHED_OTHER"
     )
     cpu_affinity: tuple[int, ...] = param(
-        (), ge=0, le=4095, doc="CPUs the sampling thread may run on; empty: any"
+        (), ge=0, le=4095, doc="CPUs the sampling loop may run on; empty: any"
     )
     switch_interval_s: float = param(
         0.001, unit="s", ge=1e-5, le=0.1, doc="GIL switch interval (sys.setswitchinterval)"

@@ -52,6 +52,8 @@ def live(tmp_path_factory):
     cfg.write_text(
         f'[zenoh]\nlisten = ["tcp/127.0.0.1:{port}"]\nprefix = "sinsd/live{port}"\n'
         f'[daemon]\nstate_directory = "{tmp / "state"}"\n'
+        # inline: the test reads the simulated world's truth in this process
+        'sampler = "inline"\n'
         "[sim]\nideal_calibration = false\n",
         encoding="utf-8",
     )

@@ -99,7 +99,26 @@ class _PoseTimes:
             self.latency_ns.append(now - t_ns)
 
 
-def bench(imu_rate: float, mag_rate: float, duration_s: float, warmup_s: float) -> dict:
+def _cpu_split(pid: int, tids: dict[str, int]) -> dict[str, float]:
+    """CPU seconds so far: the daemon's process and its loop thread, the sampling
+    process (if any) and the simulated world's thread (in whichever process it runs)."""
+    sampler = tids.get("sampler")
+    world_pid = sampler if sampler else pid
+    return {
+        "daemon": _cpu_s(pid),
+        "loop": _cpu_s(pid, tids["loop"]),
+        "sampler": _cpu_s(sampler) if sampler else 0.0,
+        "sim_world": _cpu_s(world_pid, tids["sim_world"]) if "sim_world" in tids else 0.0,
+    }
+
+
+def bench(
+    imu_rate: float,
+    mag_rate: float,
+    duration_s: float,
+    warmup_s: float,
+    sampler: str = "process",
+) -> dict:
     port = _free_port()
     endpoint = f"tcp/127.0.0.1:{port}"
     prefix = f"sinsd/bench{port}"
@@ -109,7 +128,9 @@ def bench(imu_rate: float, mag_rate: float, duration_s: float, warmup_s: float) 
             "[navigation]\nalign_max_s = 1.0\n"
             f'[zenoh]\nlisten = ["{endpoint}"]\nprefix = "{prefix}"\n'
             f'[daemon]\nstate_directory = "{tmp}/state"\npublish_rate_hz = 0.0\n'
-            f"[hardware]\nimu_rate_hz = {imu_rate}\nmag_rate_hz = {mag_rate}\n"
+            f'sampler = "{sampler}"\n'
+            + os.environ.get("BENCH_EXTRA_DAEMON", "")
+            + f"[hardware]\nimu_rate_hz = {imu_rate}\nmag_rate_hz = {mag_rate}\n"
         )
         cmd = [sys.executable, "-m", "sinsd", "run", "--sim", "static", "--config", str(cfg)]
         proc = subprocess.Popen(cmd, stderr=subprocess.PIPE, text=True)
@@ -129,10 +150,11 @@ def bench(imu_rate: float, mag_rate: float, duration_s: float, warmup_s: float) 
             time.sleep(warmup_s)
             st0 = _status(prefix, endpoint)
             tids = st0["threads"]
-            cpu0 = (_cpu_s(proc.pid), _cpu_s(proc.pid, tids["loop"]))
-            world0 = _cpu_s(proc.pid, tids["sim_world"]) if "sim_world" in tids else 0.0
+            sampler_pid = tids.get("sampler")
+            cpu0 = _cpu_split(proc.pid, tids)
             busy0, self0 = _machine_busy_s(), time.process_time()
             rss0 = _rss_mib(proc.pid)
+            srss0 = _rss_mib(sampler_pid) if sampler_pid else float("nan")
             times.recording = True
             t0 = time.monotonic()
             time.sleep(duration_s)
@@ -140,8 +162,8 @@ def bench(imu_rate: float, mag_rate: float, duration_s: float, warmup_s: float) 
             wall_s = time.monotonic() - t0
             busy1, self1 = _machine_busy_s(), time.process_time()
             rss1 = _rss_mib(proc.pid)
-            cpu1 = (_cpu_s(proc.pid), _cpu_s(proc.pid, tids["loop"]))
-            world1 = _cpu_s(proc.pid, tids["sim_world"]) if "sim_world" in tids else 0.0
+            srss1 = _rss_mib(sampler_pid) if sampler_pid else float("nan")
+            cpu1 = _cpu_split(proc.pid, tids)
             st1 = _status(prefix, endpoint)
         finally:
             session.close()
@@ -152,8 +174,9 @@ def bench(imu_rate: float, mag_rate: float, duration_s: float, warmup_s: float) 
     with times.lock:
         seqs, lat = list(times.seq), list(times.latency_ns)
     gaps = sum(max(0, b - a - 1) for a, b in itertools.pairwise(seqs))
-    total, loop = cpu1[0] - cpu0[0], cpu1[1] - cpu0[1]
-    world = world1 - world0
+    cpu = {k: cpu1[k] - cpu0[k] for k in cpu0}
+    total, loop, world, sampling = cpu["daemon"], cpu["loop"], cpu["sim_world"], cpu["sampler"]
+    world_in_daemon = 0.0 if sampler_pid else world
     imu0, imu1 = st0["imu"], st1["imu"]
     return {
         "imu_rate_hz": imu_rate,
@@ -180,15 +203,20 @@ def bench(imu_rate: float, mag_rate: float, duration_s: float, warmup_s: float) 
         },
         "daemon_edge_to_publish_us": st1["latency_us"],
         "daemon_wake_to_publish_us": st1["processing_us"],
+        "sampler": sampler,
         "cpu_pct_of_one_core": {
             "daemon": round(100 * total / wall_s, 1),
-            "sampling_loop": round(100 * loop / wall_s, 1),
+            "loop": round(100 * loop / wall_s, 1),
+            "other_threads": round(100 * (total - loop - world_in_daemon) / wall_s, 1),
+            "sampler": round(100 * (sampling - (world - world_in_daemon)) / wall_s, 1),
             "sim_world": round(100 * world / wall_s, 1),
-            "other_threads": round(100 * (total - loop - world) / wall_s, 1),
             "bench_subscriber": round(100 * (self1 - self0) / wall_s, 1),
-            "other_processes": round(100 * ((busy1 - busy0) - total - (self1 - self0)) / wall_s, 1),
+            "other_processes": round(
+                100 * ((busy1 - busy0) - total - sampling - (self1 - self0)) / wall_s, 1
+            ),
         },
         "daemon_rss_mib": {"start": round(rss0, 1), "end": round(rss1, 1)},
+        "sampler_rss_mib": {"start": round(srss0, 1), "end": round(srss1, 1)},
         "mag_t_sigma_us_mean": st1["mag"]["t_sigma_us_mean"],
         "mag_samples": st1["mag"]["samples"] - st0["mag"]["samples"],
         "mag_early_windows": st1["mag"]["early_windows"] - st0["mag"]["early_windows"],
@@ -201,19 +229,28 @@ def main() -> int:
     ap.add_argument("--mag-rate", type=float, default=100.0, metavar="HZ")
     ap.add_argument("--duration", type=float, default=60.0, metavar="S")
     ap.add_argument("--warmup", type=float, default=3.0, metavar="S")
+    ap.add_argument(
+        "--sampler",
+        choices=("process", "inline"),
+        default="process",
+        help="[daemon] sampler: the chips read in a process of their own, or in the "
+        "daemon's loop (default: %(default)s)",
+    )
     ap.add_argument("--json", action="store_true", help="print the results as JSON")
     args = ap.parse_args()
-    results = [bench(r, args.mag_rate, args.duration, args.warmup) for r in args.imu_rate]
+    results = [
+        bench(r, args.mag_rate, args.duration, args.warmup, args.sampler) for r in args.imu_rate
+    ]
     if args.json:
         print(json.dumps(results, indent=2))
         return 0
     print(
         "| IMU Hz | measured Hz | missed (DATA_CNTR) | lost edges | pose gaps | "
         "edge→subscriber p50 / p99 / max µs | daemon edge→publish p50 / p99 µs | "
-        "wake→publish p50 / p99 µs | CPU % of a core: daemon (loop, sim world, other) | "
-        "other processes, % of a core | RSS start → end, MiB |"
+        "wake→publish p50 / p99 µs | CPU % of a core: daemon (loop, other) | sampler | "
+        "sim world | other processes, % of a core | RSS start → end, MiB (daemon, sampler) |"
     )
-    print("|" + "---|" * 11)
+    print("|" + "---|" * 13)
     for r in results:
         s, d, w, c = (
             r["subscriber_latency_us"],
@@ -226,9 +263,10 @@ def main() -> int:
             f"{r['missed_samples']} ({r['missed_pct']:.1f} %) | {r['lost_edges']} | "
             f"{r['pose_seq_gaps']} | {s['p50']:.0f} / {s['p99']:.0f} / {s['max']:.0f} | "
             f"{d['p50']:.0f} / {d['p99']:.0f} | {w['p50']:.0f} / {w['p99']:.0f} | "
-            f"{c['daemon']:.0f} ({c['sampling_loop']:.0f}, {c['sim_world']:.0f}, "
-            f"{c['other_threads']:.0f}) | {c['other_processes']:.0f} | "
-            f"{r['daemon_rss_mib']['start']:.1f} → {r['daemon_rss_mib']['end']:.1f} |"
+            f"{c['daemon']:.0f} ({c['loop']:.0f}, {c['other_threads']:.0f}) | "
+            f"{c['sampler']:.0f} | {c['sim_world']:.0f} | {c['other_processes']:.0f} | "
+            f"{r['daemon_rss_mib']['start']:.1f} → {r['daemon_rss_mib']['end']:.1f}, "
+            f"{r['sampler_rss_mib']['start']:.1f} → {r['sampler_rss_mib']['end']:.1f} |"
         )
     return 0
 

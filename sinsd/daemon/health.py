@@ -11,7 +11,7 @@ import dataclasses
 import threading
 import time
 from collections import deque
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from sinsd.conventions import NS_PER_S
 from sinsd.daemon.control import Settings
@@ -21,6 +21,9 @@ from sinsd.pipeline import Pipeline
 from sinsd.samples import NavFlags
 from sinsd.transport import status as st
 
+if TYPE_CHECKING:
+    from sinsd.daemon.sampler import SamplerProcess
+
 __all__ = ["Health"]
 
 
@@ -29,7 +32,7 @@ class Health:
 
     def __init__(
         self,
-        sensors: Sensors,
+        sensors: Sensors | SamplerProcess,
         pipeline: Pipeline,
         publisher: Publisher,
         settings: Settings,
@@ -224,9 +227,7 @@ class Health:
         else:
             state = "degraded" if reasons else "running"
         threads = {"loop": threading.get_native_id()}
-        world_thread = getattr(sensors.factory, "world_thread_id", None)
-        if world_thread:
-            threads["sim_world"] = world_thread
+        threads.update(sensors.threads())
         return st.Status(
             t_ns=cur["t_ns"],
             wall_ns=cur["t_ns"] + pub.wall_offset_ns,

@@ -26,6 +26,7 @@ import dataclasses
 import gc
 import logging
 import signal
+import sys
 import time
 from collections.abc import Mapping
 from typing import Any
@@ -37,10 +38,12 @@ from sinsd.daemon.control import Queries, Settings, zenoh_access
 from sinsd.daemon.factory import HardwareFactory, SimFactory, open_sensors
 from sinsd.daemon.health import Health
 from sinsd.daemon.publish import Publisher, Ros2Sink
+from sinsd.daemon.sampler import SamplerError, SamplerProcess
 from sinsd.daemon.sensors import Sensors
 from sinsd.hw.bus import DataReadyTimeoutError, HardwareError
 from sinsd.nav.navigator import Navigator
 from sinsd.pipeline import Fanout, Pipeline
+from sinsd.samples import ImuSample, MagSample
 from sinsd.transport import status as st
 from sinsd.transport.sdnotify import SdNotifier
 from sinsd.transport.session import (
@@ -105,7 +108,7 @@ class Daemon:
             self._restart_navigator,
             self._recalibrate,
         )
-        self.sensors: Sensors | None = None
+        self.sensors: Sensors | SamplerProcess | None = None
         self.transport: DaemonTransport | None = None
         self.pipeline: Pipeline | None = None
         self.publisher: Publisher | None = None
@@ -121,6 +124,7 @@ class Daemon:
         self._sched = st.Sched()
         self._mag_timer: asyncio.TimerHandle | None = None
         self._status = st.Status()
+        self._t_wake_ns = 0
         self.health: Health | None = None
 
     @property
@@ -132,13 +136,22 @@ class Daemon:
     def start(self) -> None:
         """Open the sensors and the transport (everything before the loop)."""
         cfg = self.cfg
-        if self.sim:
-            factory: Any = SimFactory(cfg.sim, realtime=True)
-            if cfg.sim.ideal_calibration:
-                self.settings.use_ideal_calibration(factory.ideal_calibration)
+        sensors: Sensors | SamplerProcess
+        if cfg.daemon.sampler == "process":
+            self.sensors = sensors = SamplerProcess(
+                cfg.hardware, cfg.sim if self.sim else None, cfg.daemon
+            )
+            if self.sim and cfg.sim.ideal_calibration:
+                self.settings.use_ideal_calibration(sensors.ideal_calibration)
+            self._sched = sensors.sched
         else:
-            factory = HardwareFactory(cfg.hardware)
-        self.sensors = sensors = open_sensors(factory, cfg.hardware)
+            if self.sim:
+                factory: Any = SimFactory(cfg.sim, realtime=True)
+                if cfg.sim.ideal_calibration:
+                    self.settings.use_ideal_calibration(factory.ideal_calibration)
+            else:
+                factory = HardwareFactory(cfg.hardware)
+            self.sensors = sensors = open_sensors(factory, cfg.hardware)
         cfg = self.cfg
         d = cfg.daemon
         imu_rate = sensors.imu_rate_hz
@@ -267,8 +280,6 @@ class Daemon:
         for sig in (signal.SIGTERM, signal.SIGINT):
             loop.add_signal_handler(sig, stop.set)
         sensors = self.sensors
-        imu, mag = sensors.imu, sensors.mag
-        assert imu.drdy is not None
         sim = self.cfg.sim if self.sim else None
         self._stall_after_ns = (
             round(sim.loop_stall_after_s * NS_PER_S) if sim and sim.loop_stall_s > 0 else 0
@@ -277,21 +288,31 @@ class Daemon:
         wd = self.notifier.watchdog_period_s
         self._wd_period_ns = round(wd * NS_PER_S) if wd else 0
         self._wd_next_ns = 0
-        realtime.apply(self.cfg.daemon, self._sched)
+        if isinstance(sensors, SamplerProcess):
+            # The sampling process took the real-time settings; this loop keeps the GIL's.
+            sys.setswitchinterval(self.cfg.daemon.switch_interval_s)
+        else:
+            realtime.apply(self.cfg.daemon, self._sched)
         gc.collect()
         gc.freeze()
         self._t_start_ns = time.monotonic_ns()
         assert self.health is not None
         self.health.restart(self._t_start_ns)
-        imu_fd = imu.drdy.fileno()
-        mag_fd: int | None = None
+        fds: list[int] = []
         try:
-            loop.add_reader(imu_fd, self._on_imu_readable)
-            if mag is not None:
-                if mag.drdy is not None:
-                    mag_fd = mag.drdy.fileno()
-                    loop.add_reader(mag_fd, self._on_mag_readable)
-                self._schedule_mag_poll()
+            if isinstance(sensors, SamplerProcess):
+                fds.append(sensors.fileno())
+                loop.add_reader(fds[-1], self._on_sampler_readable)
+            else:
+                imu, mag = sensors.imu, sensors.mag
+                assert imu.drdy is not None
+                fds.append(imu.drdy.fileno())
+                loop.add_reader(fds[-1], self._on_imu_readable)
+                if mag is not None:
+                    if mag.drdy is not None:
+                        fds.append(mag.drdy.fileno())
+                        loop.add_reader(fds[-1], self._on_mag_readable)
+                    self._schedule_mag_poll()
             self.notifier.status("aligning: keep the robot still")
             status_task = asyncio.create_task(self._status_loop())
             try:
@@ -305,9 +326,8 @@ class Daemon:
                 with contextlib.suppress(asyncio.CancelledError):
                     await status_task
         finally:
-            loop.remove_reader(imu_fd)
-            if mag_fd is not None:
-                loop.remove_reader(mag_fd)
+            for fd in fds:
+                loop.remove_reader(fd)
             if self._mag_timer is not None:
                 self._mag_timer.cancel()
             self.notifier.stopping("stopping" if self._fatal is None else f"failed: {self._fatal}")
@@ -353,23 +373,67 @@ class Daemon:
             gap_s = sensors.note_missed(s, self.pipeline.last_imu_ns, stall_s)
             if gap_s > stall_s:
                 log.warning("sampling loop stalled %.3f s: %d samples missed", gap_s, s.missed)
-        try:
-            assert self.publisher is not None
-            self.publisher.t_wake_ns = t_wake
-            self.pipeline.imu(s)
-        except Exception as exc:  # a bug must end the service, not spin in the loop
-            self._remove_reader(self.sensors.imu.drdy)
-            self._fail(RuntimeError(f"navigator or publication failed: {exc!r}"))
-            log.exception("IMU sample handling failed")
+        self._t_wake_ns = t_wake
+        if not self._take_imu(s):
+            self._remove_reader(sensors.imu.drdy)
             return
         t = s.t_ns
-        if self._wd_period_ns and t >= self._wd_next_ns:
-            self._wd_next_ns = t + self._wd_period_ns
-            self.notifier.watchdog()
         if self._stall_after_ns and t - self._t_start_ns >= self._stall_after_ns:
             self._stall_after_ns = 0
             log.warning("test hook: stalling the sampling loop for %g s", self._stall_s)
             time.sleep(self._stall_s)
+
+    def _take_imu(self, s: ImuSample) -> bool:
+        """One IMU sample into the pipeline (and the watchdog fed); False if the navigator
+        or a publisher failed (the daemon is then ending)."""
+        try:
+            assert self.publisher is not None and self.pipeline is not None
+            self.publisher.t_wake_ns = self._t_wake_ns
+            self.pipeline.imu(s)
+        except Exception as exc:  # a bug must end the service, not spin in the loop
+            self._fail(RuntimeError(f"navigator or publication failed: {exc!r}"))
+            log.exception("IMU sample handling failed")
+            return False
+        t = s.t_ns
+        if self._wd_period_ns and t >= self._wd_next_ns:
+            self._wd_next_ns = t + self._wd_period_ns
+            self.notifier.watchdog()
+        return True
+
+    def _take_mag(self, m: MagSample) -> bool:
+        """One field sample into the pipeline; False if that failed (the daemon ends)."""
+        assert self.pipeline is not None
+        try:
+            self.pipeline.mag(m)
+        except Exception as exc:  # a bug must end the service, not stop the field silently
+            self._fail(RuntimeError(f"navigator or publication failed: {exc!r}"))
+            log.exception("field sample handling failed")
+            return False
+        return True
+
+    def _on_sampler_readable(self) -> None:
+        """The sampling process's samples that have arrived, in the order it read them."""
+        sensors = self.sensors
+        assert isinstance(sensors, SamplerProcess)
+        self._t_wake_ns = time.monotonic_ns()
+        if not sensors.drain(self._sampled_imu, self._sampled_mag):
+            self._stop_sampler_reader(SamplerError(sensors.ended))
+
+    def _sampled_imu(self, s: ImuSample) -> None:
+        if not self._fatal and not self._take_imu(s):
+            self._stop_sampler_reader(None)
+
+    def _sampled_mag(self, m: MagSample) -> None:
+        if not self._fatal and not self._take_mag(m):
+            self._stop_sampler_reader(None)
+
+    def _stop_sampler_reader(self, exc: BaseException | None) -> None:
+        sensors = self.sensors
+        if self._loop is not None and isinstance(sensors, SamplerProcess):
+            with contextlib.suppress(ValueError, OSError):
+                self._loop.remove_reader(sensors.fileno())
+        if exc is not None:
+            self._fail(exc)
 
     def _call_at_ns(self, t_ns: int, fn: Any) -> None:
         assert self._loop is not None
@@ -432,14 +496,8 @@ class Daemon:
             log.warning("RM3100 off, re-probing: %s", sensors.mag_off)
             self._call_at_ns(sensors.mag_retry_ns, self._retry_mag)
             return
-        if m is not None:
-            assert self.pipeline is not None
-            try:
-                self.pipeline.mag(m)
-            except Exception as exc:  # a bug must end the service, not stop the field silently
-                self._fail(RuntimeError(f"navigator or publication failed: {exc!r}"))
-                log.exception("field sample handling failed")
-                return
+        if m is not None and not self._take_mag(m):
+            return
         self._schedule_mag_poll()
 
     def _schedule_mag_poll(self) -> None:

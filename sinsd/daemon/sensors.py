@@ -9,9 +9,10 @@ tools and tests use it).
 from __future__ import annotations
 
 import contextlib
+import logging
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Protocol
 
 from sinsd.config import DaemonConfig, HardwareConfig
 from sinsd.conventions import NS_PER_S
@@ -23,7 +24,9 @@ if TYPE_CHECKING:
     from sinsd.daemon.factory import Factory
     from sinsd.pipeline import Pipeline
 
-__all__ = ["SensorCounters", "Sensors", "run_sync"]
+__all__ = ["SampleConsumer", "SensorCounters", "Sensors", "run_sync"]
+
+log = logging.getLogger("sinsd")
 
 
 @dataclass(slots=True)
@@ -83,6 +86,11 @@ class Sensors(ClosesOnExit):
     @property
     def description(self) -> str:
         return self.factory.description
+
+    def threads(self) -> dict[str, int]:
+        """Native ids of threads that stand in for the chips (the simulated world's)."""
+        tid = getattr(self.factory, "world_thread_id", None)
+        return {"sim_world": tid} if tid else {}
 
     def read_imu(self) -> ImuSample | None:
         """The IMU sample of a pending data-ready edge (None: spurious wake-up or a dropped
@@ -191,21 +199,33 @@ class Sensors(ClosesOnExit):
             self.factory.close()
 
 
+class SampleConsumer(Protocol):
+    """Where :func:`run_sync` hands the samples (a Pipeline, or the sampling process's
+    pipe)."""
+
+    last_imu_ns: int
+
+    def imu(self, s: ImuSample) -> None: ...
+    def mag(self, m: MagSample) -> None: ...
+
+
 def run_sync(
     sensors: Sensors,
-    pipeline: Pipeline,
+    pipeline: Pipeline | SampleConsumer,
     until_ns: int,
     *,
     imu_timeout_s: float | None = None,
     stall_s: float | None = None,
     on_imu: Callable[[ImuSample], None] | None = None,
+    tick: Callable[[], bool] | None = None,
 ) -> None:
     """Sample until ``until_ns`` (CLOCK_MONOTONIC of the factory): IMU samples at their
     data-ready edges, the magnetometer at its poll times or DRDY edges, each handed to
     ``pipeline`` as it is read; a failing chip taken out and re-probed as in the daemon,
     whose asyncio loop makes the same calls.
 
-    Raises DataReadyTimeoutError when no IMU sample comes within ``imu_timeout_s``
+    ``tick`` is called at every wake (a sample, a poll, a timeout); True from it ends the
+    run. Raises DataReadyTimeoutError when no IMU sample comes within ``imu_timeout_s``
     (default ten periods)."""
     imu, mag = sensors.imu, sensors.mag
     assert imu.drdy is not None
@@ -215,6 +235,8 @@ def run_sync(
     timeout_ns = round((imu_timeout_s or max(0.05, 10.0 / sensors.imu_rate_hz)) * NS_PER_S)
     last_imu_ns = clock()
     while (now := clock()) < until_ns:
+        if tick is not None and tick():
+            return
         if now - last_imu_ns > timeout_ns:
             raise DataReadyTimeoutError(
                 f"no IMU sample for {(now - last_imu_ns) / NS_PER_S:.2f} s"
@@ -236,7 +258,11 @@ def run_sync(
                 s = None
             if s is not None:
                 if s.missed and pipeline.last_imu_ns >= 0:
-                    sensors.note_missed(s, pipeline.last_imu_ns, stall_s)
+                    gap_s = sensors.note_missed(s, pipeline.last_imu_ns, stall_s)
+                    if gap_s > stall_s:
+                        log.warning(
+                            "sampling loop stalled %.3f s: %d samples missed", gap_s, s.missed
+                        )
                 last_imu_ns = clock()  # the reader's clock: a stamp may step back
                 pipeline.imu(s)
                 if on_imu is not None:
