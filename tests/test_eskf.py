@@ -792,7 +792,6 @@ def test_an_injection_moves_the_low_passed_acceleration_as_the_corrected_state_w
     np.testing.assert_allclose(f._a_lp, want, atol=1e-6)
 
 
-
 def test_a_gentle_start_swallowed_by_a_rest_leaves_the_gyro_bias_alone():
     """Development seed 161 (a chair at 100 Hz): the first push's acceleration grows from
     zero at 0.015 m/s³, and the stationary detector sees it only after a second, while
