@@ -10,13 +10,21 @@ port, subscribes to its poses in this process, and after a warm-up measures for
 * latency from the data-ready edge's timestamp to the pose's arrival in the
   subscriber's Zenoh callback (both CLOCK_MONOTONIC, same machine), p50 / p99 / max;
   and the daemon's own edge-to-publication and wake-to-publication times;
-* CPU: the daemon's share of one core over the window, split into the sampling loop
-  thread, the simulated world's thread (which stands in for the chips and would not
-  exist on hardware), and the rest (Zenoh's threads);
-* the daemon's resident memory at the window's start and end (flat if nothing grows).
+* CPU: the daemon's share of one core over the window (its loop thread, the rest:
+  Zenoh's threads), the sampling process's (``[daemon] sampler = "process"``), and the
+  simulated world's thread (which stands in for the chips and would not exist on
+  hardware; in the sampling process, or in the daemon with ``--sampler inline``);
+* the resident memory of the daemon and the sampling process at the window's start and
+  end (flat if nothing grows).
+
+``--sampler-alone`` runs the sampling process by itself, no navigator, no Zenoh, and
+counts what it misses: what the simulated world's own timing costs (it makes its internal
+samples in blocks, each longer to make than a 2 kHz period, and then performs the outputs
+it owes at once).
 
     python tools/bench_daemon.py --imu-rate 2000 --mag-rate 100 --duration 60
-    python tools/bench_daemon.py --imu-rate 2000 1000 500 --duration 30
+    python tools/bench_daemon.py --imu-rate 2000 1000 500 --duration 30 --sampler inline
+    python tools/bench_daemon.py --imu-rate 2000 --duration 20 --sampler-alone
 """
 
 from __future__ import annotations
@@ -129,8 +137,7 @@ def bench(
             f'[zenoh]\nlisten = ["{endpoint}"]\nprefix = "{prefix}"\n'
             f'[daemon]\nstate_directory = "{tmp}/state"\npublish_rate_hz = 0.0\n'
             f'sampler = "{sampler}"\n'
-            + os.environ.get("BENCH_EXTRA_DAEMON", "")
-            + f"[hardware]\nimu_rate_hz = {imu_rate}\nmag_rate_hz = {mag_rate}\n"
+            f"[hardware]\nimu_rate_hz = {imu_rate}\nmag_rate_hz = {mag_rate}\n"
         )
         cmd = [sys.executable, "-m", "sinsd", "run", "--sim", "static", "--config", str(cfg)]
         proc = subprocess.Popen(cmd, stderr=subprocess.PIPE, text=True)
@@ -223,6 +230,44 @@ def bench(
     }
 
 
+def sampler_alone(imu_rate: float, mag_rate: float, duration_s: float, warmup_s: float) -> dict:
+    """The sampling process on the static world with nothing else: its misses."""
+    import select
+
+    from sinsd.config import DaemonConfig, HardwareConfig, SimConfig
+    from sinsd.daemon.sampler import SamplerProcess
+
+    sp = SamplerProcess(
+        HardwareConfig(imu_rate_hz=imu_rate, mag_rate_hz=mag_rate),
+        SimConfig(scenario="static"),
+        DaemonConfig(),
+    )
+    n = [0]
+
+    def count(_: object) -> None:
+        n[0] += 1
+
+    try:
+        marks: list[tuple[int, int]] = []
+        for span in (warmup_s, duration_s):
+            t_end = time.monotonic() + span
+            while time.monotonic() < t_end:
+                select.select([sp.fileno()], [], [], 0.1)
+                if not sp.drain(count, lambda _: None):
+                    raise RuntimeError(sp.ended)
+            marks.append((n[0], sp.imu.stats.missed_samples))
+    finally:
+        sp.close()
+    (n0, m0), (n1, m1) = marks
+    return {
+        "imu_rate_hz": imu_rate,
+        "window_s": duration_s,
+        "imu_samples": n1 - n0,
+        "missed_samples": m1 - m0,
+        "missed_pct": round(100.0 * (m1 - m0) / max(1, n1 - n0 + m1 - m0), 2),
+    }
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--imu-rate", type=float, nargs="+", default=[2000.0], metavar="HZ")
@@ -236,8 +281,25 @@ def main() -> int:
         help="[daemon] sampler: the chips read in a process of their own, or in the "
         "daemon's loop (default: %(default)s)",
     )
+    ap.add_argument(
+        "--sampler-alone",
+        action="store_true",
+        help="the sampling process by itself (no navigator, no Zenoh): its misses",
+    )
     ap.add_argument("--json", action="store_true", help="print the results as JSON")
     args = ap.parse_args()
+    if args.sampler_alone:
+        for r in args.imu_rate:
+            res = sampler_alone(r, args.mag_rate, args.duration, args.warmup)
+            print(
+                json.dumps(res)
+                if args.json
+                else (
+                    f"sampling process alone at {r:.0f} Hz: {res['imu_samples']} samples in "
+                    f"{res['window_s']:g} s, {res['missed_samples']} missed ({res['missed_pct']} %)"
+                )
+            )
+        return 0
     results = [
         bench(r, args.mag_rate, args.duration, args.warmup, args.sampler) for r in args.imu_rate
     ]
