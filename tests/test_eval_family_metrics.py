@@ -10,12 +10,14 @@ from types import SimpleNamespace
 
 import numpy as np
 import pytest
+from scipy.spatial.transform import Rotation
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tools"))
 
 import eval_family
 
 from sinsd.samples import NavFlags
+from sinsd.sim.sensor_errors import Adis16470ErrorParams
 
 N = 20000
 
@@ -38,8 +40,12 @@ def _synthetic(sigma_true: float, sigma_reported: float, *, velocity_variance: b
         duration_s=t[-1],
         initial_rest_s=0.0,
         features=(),
+        C_bs_imu=np.eye(3),
+        imu_errors=Adis16470ErrorParams(),
     )
-    run = SimpleNamespace(spec=spec, t_s=t, p_n_m=p_true, v_n_m_s=v_true, q_nb=q)
+    run = SimpleNamespace(
+        spec=spec, t_s=t, p_n_m=p_true, v_n_m_s=v_true, q_nb=q, accel_bias_s_m_s2=np.zeros((N, 3))
+    )
     out = eval_family._Collect(N)
     out.k = N
     out.flags[:] = int(NavFlags.ALIGNED)
@@ -131,3 +137,26 @@ def test_the_summaries_give_the_mean_and_the_goal_shares_per_kind_and_overall():
     assert s["wheeled"]["runs"] == 2 and s["wheeled"]["within_1pct_runs"] == 100.0
     assert s["all"]["runs"] == 5 and s["all"]["within_3pct_runs"] == 75.0
     assert s["all"]["final_pct"]["worst"] == 9.5 and s["all"]["final_pct"]["worst_seed"] == 3
+
+
+def test_the_levelling_limit_is_the_tilt_the_accelerometers_errors_make():
+    """A horizontal bias b tilts a perfect levelling by atan(b / g); a scale factor on
+    the vertical axis does not; turned through the mounting, the same bias in chip axes
+    gives the same angle."""
+    run, _ = _synthetic(0.1, 0.1)
+    g = 9.80665
+    b = g * math.tan(math.radians(0.25))
+    run.accel_bias_s_m_s2[:] = [b, 0.0, 0.0]
+    assert eval_family.levelling_limit_deg(run, 5) == pytest.approx(0.25, abs=1e-9)
+    run.spec.imu_errors = Adis16470ErrorParams(accel_scale_factor_ppm=(0.0, 0.0, 2000.0))
+    assert eval_family.levelling_limit_deg(run, 5) == pytest.approx(
+        math.degrees(math.atan(b / (g * 1.002))), abs=1e-9
+    )
+    run.spec.imu_errors = Adis16470ErrorParams()
+    # Chip z along body x: the body then lies on its side, gravity along chip z again.
+    C_bs = Rotation.from_euler("y", 90, degrees=True).as_matrix()
+    run.spec.C_bs_imu = C_bs
+    q_side = Rotation.from_euler("y", -90, degrees=True).as_quat(scalar_first=True)
+    run.q_nb[:] = q_side
+    assert eval_family.levelling_limit_deg(run, 5) == pytest.approx(0.25, abs=1e-9)
+    assert eval_family.metrics(run, _)["tilt_level_deg"] == pytest.approx(0.25, abs=1e-9)

@@ -16,7 +16,9 @@ so the truth is taken relative to its position then):
 
 * final horizontal position error as % of the horizontal path length (runs with less
   than 1 m of path have none), and in metres; horizontal RMSE;
-* tilt RMS and heading RMS, degrees;
+* tilt RMS and heading RMS, degrees; and the levelling limit: the tilt a perfect
+  levelling at the alignment's end makes of the accelerometer's own errors (turn-on
+  bias, scale factor, misalignment), which no filter can remove before a turn;
 * the share of samples whose horizontal error lies within 2σ of the reported
   ``p_var_m2`` (Mahalanobis distance² ≤ 4 with the per-axis variances, floored at
   1 mm²; 86.5 % for a consistent 2-D Gaussian) and the mean NEES of horizontal position
@@ -51,6 +53,8 @@ from pathlib import Path
 import numpy as np
 
 from sinsd import config
+from sinsd.conventions import G0_M_S2
+from sinsd.nav import quat
 from sinsd.nav.attitude_error import attitude_errors_rad
 from sinsd.nav.navigator import Navigator, NavigatorParams
 from sinsd.pipeline import Pipeline
@@ -71,6 +75,7 @@ METRICS: tuple[tuple[str, str, str | float], ...] = (
     ("final_pct", "final error, % of path", "max"),
     ("rmse_m", "horizontal RMSE, m", "max"),
     ("tilt_rms_deg", "tilt RMS, °", "max"),
+    ("tilt_level_deg", "levelling limit, °", "max"),
     ("heading_rms_deg", "heading RMS, °", "max"),
     ("within_2sigma_pct", "within 2σ, %", "min"),
     ("nees_mean", "NEES (mean, 2 if consistent)", 2.0),
@@ -162,6 +167,21 @@ def navigate(run: FamilyRun, params: NavigatorParams) -> _Collect:
     return sink
 
 
+def levelling_limit_deg(run: FamilyRun, k: int) -> float:
+    """The tilt error, °, of a perfect levelling at sample ``k`` from the simulated
+    accelerometer's own errors (turn-on and in-run bias, scale factor, misalignment;
+    noise aside): where the tilt stays until a turn lets the filter tell bias from tilt.
+    Truth: the body at rest in its attitude of sample ``k``."""
+    spec = run.spec
+    C_bs = np.asarray(spec.C_bs_imu, dtype=float)
+    f_b = quat.to_dcm(run.q_nb[k]).T @ np.array([0.0, 0.0, G0_M_S2])
+    f_s = C_bs.T @ f_b
+    S = spec.imu_errors.accel_sensitivity_matrix()
+    measured = (f_s if S is None else S @ f_s) + run.accel_bias_s_m_s2[k]
+    c = float(np.dot(measured, f_s) / (np.linalg.norm(measured) * np.linalg.norm(f_s)))
+    return math.degrees(math.acos(min(1.0, c)))
+
+
 def _rms_deg(x: np.ndarray) -> float:
     return math.degrees(float(np.sqrt(np.mean(x * x))))
 
@@ -207,6 +227,7 @@ def metrics(run: FamilyRun, out: _Collect) -> dict[str, object]:
         "path_m": path,
         "rmse_m": float(np.sqrt(np.mean(e2))),
         "tilt_rms_deg": _rms_deg(att.inclination_rad),
+        "tilt_level_deg": levelling_limit_deg(run, k0),
         "heading_rms_deg": _rms_deg(att.heading_rad),
         "within_2sigma_pct": 100.0 * float(np.mean(d2 <= 4.0)),
         "nees_mean": float(np.mean(d2)),
@@ -352,6 +373,7 @@ def markdown_report(report: dict[str, object]) -> str:
             "final m",
             "RMSE m",
             "tilt °",
+            "level °",
             "heading °",
             "2σ %",
             "NEES",
@@ -372,6 +394,7 @@ def markdown_report(report: dict[str, object]) -> str:
                 _fmt(r["final_m"]),
                 _fmt(r["rmse_m"]),
                 _fmt(r["tilt_rms_deg"], 3),
+                _fmt(r["tilt_level_deg"], 3),
                 _fmt(r["heading_rms_deg"], 3),
                 _fmt(r["within_2sigma_pct"], 0),
                 _fmt(r["nees_mean"], 1),
