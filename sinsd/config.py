@@ -252,10 +252,10 @@ class DaemonConfig:
     sampler: str = param(
         "process",
         choices=("process", "inline"),
-        doc="where the chips are read: process (a process of its own, which neither the "
-        "navigator nor the publishers can hold up: 2 kHz without a miss) or inline (the "
-        "daemon's loop, one process: a single-core board, or tests that reach into the "
-        "simulated world)",
+        doc="where the chips are read: process (a sampling process of its own, which "
+        "neither the navigator nor the publishers nor Zenoh can hold up; it takes the "
+        "real-time settings) or inline (the daemon's loop, one process: a single-core "
+        "board, or tests that reach into the simulated world)",
     )
     sched_priority: int = param(
         0, ge=0, le=99, doc="SCHED_FIFO priority of the sampling loop; 0: SCHED_OTHER"

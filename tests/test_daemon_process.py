@@ -149,3 +149,32 @@ def test_the_magnetometers_mode_is_logged_and_runs_to_its_duration(tmp_path, ext
     assert needle in err
     assert "stopped" in err and "Traceback" not in err
     assert took_s < 20.0
+
+
+def test_a_sampling_process_that_dies_ends_the_daemon_with_its_cause(tmp_path):
+    """The reader gone, the daemon exits 1 naming why (systemd then restarts it)."""
+    import os
+    import signal
+
+    from sinsd.client import query_status
+
+    port = free_port()
+    proc = start_daemon(write_config(tmp_path / "sinsd.toml", port, tmp_path / "state"))
+    try:
+        status = None
+        deadline = time.monotonic() + 30.0
+        while time.monotonic() < deadline and proc.poll() is None:
+            status = query_status(f"sinsd/test{port}", f"tcp/127.0.0.1:{port}", 2.0)
+            if status is not None and "sampler" in status.threads:
+                break
+            time.sleep(0.5)
+        assert status is not None and "sampler" in status.threads, "no status with a sampler"
+        os.kill(status.threads["sampler"], signal.SIGKILL)
+        _, err = proc.communicate(timeout=20)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate()
+    assert proc.returncode == 1, err
+    assert "the sampling process ended (killed by signal 9)" in err
+    assert "Traceback" not in err

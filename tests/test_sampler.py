@@ -10,6 +10,7 @@ import subprocess
 import sys
 import textwrap
 import time
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -93,11 +94,40 @@ def test_records_survive_any_split_of_the_stream():
 
 
 def test_every_counter_the_status_reads_crosses_the_pipe():
-    """The stats record carries every field of the driver and loop counters."""
-    names = {g: {n for n, _ in fs} for g, fs in _STATS_GROUPS}
-    assert names["imu"] == {f.name for f in dataclasses.fields(Adis16470Stats)}
-    assert names["counters"] == {f.name for f in dataclasses.fields(SensorCounters)}
-    assert names["mag"] == {f.name for f in dataclasses.fields(Rm3100Stats)}
+    """Every field of the driver and loop counters, each set to a value of its own, comes
+    out of the stats record into the daemon's copies as it went in (a float stays a
+    float, the flags stay flags)."""
+    from sinsd.daemon.sampler import SamplerProcess, _MagView
+
+    def distinct(cls, start):
+        values = {}
+        for i, f in enumerate(dataclasses.fields(cls)):
+            t = f.type if isinstance(f.type, str) else f.type.__name__
+            values[f.name] = {"float": start + i + 0.375, "DiagStat": DiagStat(1 << (i % 8))}.get(
+                t, start + i
+            )
+        return cls(**values)
+
+    imu, counters, mag = (
+        distinct(Adis16470Stats, 10),
+        distinct(SensorCounters, 100),
+        distinct(Rm3100Stats, 1000),
+    )
+    timing = SimpleNamespace(polls=77, early_windows=5)
+    rx = _Rx()
+    decode(_encode_stats({"imu": imu, "counters": counters, "mag": mag, "timing": timing}), rx)
+    parent = SimpleNamespace(
+        imu=SimpleNamespace(stats=Adis16470Stats()),
+        counters=SensorCounters(),
+        mag=_MagView(drdy=None),
+    )
+    SamplerProcess.on_stats(parent, rx.got[0][1])
+    assert parent.imu.stats == imu
+    assert parent.counters == counters
+    assert isinstance(parent.counters.longest_stall_s, float)
+    assert isinstance(parent.imu.stats.diag_flags, DiagStat)
+    assert parent.mag.stats == mag
+    assert (parent.mag.timing.polls, parent.mag.timing.early_windows) == (77, 5)
 
 
 def test_a_stream_out_of_step_is_an_error():
@@ -106,11 +136,13 @@ def test_a_stream_out_of_step_is_an_error():
 
 
 def _sampler(**sim) -> SamplerProcess:
-    return SamplerProcess(
+    sp = SamplerProcess(
         HardwareConfig(imu_rate_hz=200.0, mag_rate_hz=37.0),
         SimConfig(scenario="static", **sim),
         DaemonConfig(),
     )
+    sp.go()
+    return sp
 
 
 def _collect(sp: SamplerProcess, seconds: float) -> tuple[list[ImuSample], list[MagSample]]:
@@ -179,12 +211,20 @@ def test_the_sampling_process_ends_with_the_daemon():
         from sinsd.config import DaemonConfig, HardwareConfig, SimConfig
         from sinsd.daemon.sampler import SamplerProcess
         sp = SamplerProcess(HardwareConfig(), SimConfig(scenario="static"), DaemonConfig())
+        sp.go()
         print(sp.pid, flush=True)
         os.kill(os.getpid(), 9)
         """
     )
-    out = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=60)
-    pid = int(out.stdout.split()[0])
+    proc = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE, text=True)
+    try:
+        line = proc.stdout.readline()  # the sampler inherits stdout: no read to EOF
+        proc.wait(30)
+    finally:
+        proc.stdout.close()
+        if proc.poll() is None:
+            proc.kill()
+    pid = int(line)
     deadline = time.monotonic() + 10.0
     while time.monotonic() < deadline:
         if not _running(pid):

@@ -242,6 +242,7 @@ def sampler_alone(imu_rate: float, mag_rate: float, duration_s: float, warmup_s:
         SimConfig(scenario="static"),
         DaemonConfig(),
     )
+    sp.go()
     n = [0]
 
     def count(_: object) -> None:

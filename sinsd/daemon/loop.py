@@ -7,10 +7,15 @@ liveliness token and queryables; ``gc.freeze()``; optional SCHED_FIFO and CPU af
 Any failure there is a clear message and a non-zero exit (2 for configuration, 1 for
 hardware or transport).
 
-Then one asyncio loop on one thread. The ADIS16470's data-ready fd is watched with
-``loop.add_reader``: each edge is one burst read stamped with the kernel's edge time, one
-pipeline step (navigator, publications). The RM3100 is read on its DRDY edge where that
-pin is wired, and otherwise polled from timers at the times its driver asks for
+Then one asyncio loop on one thread. With ``[daemon] sampler = "process"`` (the default)
+the chips are read in a sampling process of their own (``sinsd.daemon.sampler``: the
+factory, ``open_sensors`` and ``run_sync`` there, SCHED_FIFO and CPU affinity applied to
+it), which hands each sample over a pipe; the loop watches the pipe with
+``loop.add_reader`` and runs one pipeline step (navigator, publications) per sample, in
+the order they were read. With ``"inline"`` the loop reads the chips itself: the
+ADIS16470's data-ready fd is watched, each edge one burst read stamped with the kernel's
+edge time and one pipeline step; the RM3100 is read on its DRDY edge where that pin is
+wired, and otherwise polled from timers at the times its driver asks for
 (``Rm3100.next_poll_ns``), the same methods ``sinsd simulate`` calls. Status once a period
 (``<prefix>/status``, ``STATUS=`` to systemd); ``READY=1`` once aligned; ``WATCHDOG=1``
 from the IMU handler itself, so a stalled loop or a silent sensor gets the service
@@ -303,6 +308,7 @@ class Daemon:
             if isinstance(sensors, SamplerProcess):
                 fds.append(sensors.fileno())
                 loop.add_reader(fds[-1], self._on_sampler_readable)
+                sensors.go()
             else:
                 imu, mag = sensors.imu, sensors.mag
                 assert imu.drdy is not None
@@ -417,7 +423,9 @@ class Daemon:
         assert isinstance(sensors, SamplerProcess)
         self._t_wake_ns = time.monotonic_ns()
         if not sensors.drain(self._sampled_imu, self._sampled_mag):
-            self._stop_sampler_reader(SamplerError(sensors.ended))
+            # Stopping, the sampling process may end first (systemd signals both).
+            stopping = self._stop is not None and self._stop.is_set()
+            self._stop_sampler_reader(None if stopping else SamplerError(sensors.ended))
 
     def _sampled_imu(self, s: ImuSample) -> None:
         if not self._fatal and not self._take_imu(s):

@@ -67,8 +67,12 @@ log = logging.getLogger("sinsd")
 
 _HEAD = struct.Struct("<II")
 KIND_IMU, KIND_MAG, KIND_STATS, KIND_STATE, KIND_FATAL = 1, 2, 3, 4, 5
-_IMU = struct.Struct("<q7dIi")  # t_ns, ω (3), f (3), temp, missed, diag
-_MAG = struct.Struct("<q3dq")  # t_ns, m (3), t_sigma_ns
+# Chip axes; t_ns CLOCK_MONOTONIC. IMU: t_ns, ω rad/s (3), f m/s² (3), temperature °C,
+# missed, DIAG_STAT. Field: t_ns, µT (3, uncalibrated), timestamp half-width ns.
+_IMU = struct.Struct("<q7dIi")
+_MAG = struct.Struct("<q3dq")
+_MAX_RECORD = 1 << 12
+"""No record is longer: a header claiming more means the stream is out of step."""
 _STATE_HEAD = struct.Struct("<II")
 
 STATS_PERIOD_S = 0.1
@@ -76,17 +80,31 @@ STATS_PERIOD_S = 0.1
 _PIPE_BYTES = 1 << 20
 _START_TIMEOUT_S = 60.0
 """Bring-up (imports, magnetometer self test, IMU configuration) must end within this."""
-_STOP_TIMEOUT_S = 5.0
+_STOP_TIMEOUT_S = 2.0
+"""The child's stop must fit the unit's TimeoutStopSec (5 s) with the daemon's own."""
+_READ_BYTES = 1 << 14
+"""What the daemon reads from the pipe per wake: about 200 samples."""
+_EXIT_TERMINATED = 128 + signal.SIGTERM
+"""The child's exit status after a SIGTERM (the shell's convention)."""
 
 
 class SamplerError(HardwareError):
     """The sampling process failed to start or ended."""
 
 
+_FORMATS = {"int": "q", "float": "d", "DiagStat": "q"}
+
+
 def _fields(cls: type) -> tuple[tuple[str, str], ...]:
-    return tuple(
-        (f.name, "d" if f.type in ("float", float) else "q") for f in dataclasses.fields(cls)
-    )
+    """(name, struct format) of a counters dataclass; a field of another type is an
+    error here rather than a value truncated on the way."""
+    out = []
+    for f in dataclasses.fields(cls):
+        t = f.type if isinstance(f.type, str) else getattr(f.type, "__name__", str(f.type))
+        if t not in _FORMATS:
+            raise TypeError(f"{cls.__name__}.{f.name}: {t} cannot cross the sampler's pipe")
+        out.append((f.name, _FORMATS[t]))
+    return tuple(out)
 
 
 _TIMING_FIELDS = (("polls", "q"), ("early_windows", "q"))
@@ -167,6 +185,8 @@ def decode(buf: bytes | bytearray | memoryview, rx: Receiver) -> int:
     head = _HEAD.size
     while n - pos >= head:
         kind, size = _HEAD.unpack_from(mv, pos)
+        if size > _MAX_RECORD:
+            raise SamplerError(f"sampler stream: record kind {kind} of {size} bytes")
         if n - pos - head < size:
             break
         p = pos + head
@@ -226,6 +246,15 @@ class _Spec:
     log_level: int
 
 
+def _site_dirs() -> set[str]:
+    import site
+
+    dirs = set(site.getsitepackages())
+    with contextlib.suppress(Exception):
+        dirs.add(site.getusersitepackages())
+    return {os.path.abspath(d) for d in dirs}
+
+
 class SamplerProcess:
     """The daemon's handle on the sampling process. Stands in for
     :class:`~sinsd.daemon.sensors.Sensors` in the status (rates, counters, why a chip is
@@ -250,10 +279,13 @@ class SamplerProcess:
         self.sched = Sched()
         self._on_imu: Callable[[ImuSample], None] | None = None
         self._on_mag: Callable[[MagSample], None] | None = None
-        # The child imports this very tree, wherever it was imported from here.
+        # The child imports this very tree: a source checkout is put on its path (an
+        # installed one is on it already, and site-packages must not come before the
+        # standard library).
         env = dict(os.environ)
         root = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
-        env["PYTHONPATH"] = os.pathsep.join(filter(None, (root, env.get("PYTHONPATH"))))
+        if root not in _site_dirs():
+            env["PYTHONPATH"] = os.pathsep.join(filter(None, (root, env.get("PYTHONPATH"))))
         try:
             self._proc: subprocess.Popen[bytes] = subprocess.Popen(
                 [sys.executable, "-c", _CHILD, str(data_w), str(ctl_w), str(os.getpid())],
@@ -269,8 +301,12 @@ class SamplerProcess:
         os.close(ctl_w)
         try:
             assert self._proc.stdin is not None
-            with self._proc.stdin as w:
-                pickle.dump(spec, w)
+            try:
+                data = pickle.dumps(spec)
+                self._proc.stdin.write(len(data).to_bytes(4, "little") + data)
+                self._proc.stdin.flush()
+            except BrokenPipeError:
+                raise SamplerError(self._exit_reason(starting=True)) from None
             info = self._await_ready()
         except BaseException:
             self.close()
@@ -297,10 +333,7 @@ class SamplerProcess:
             if select.select([self._ctl_fd], [], [], min(left, 0.5))[0]:
                 chunk = os.read(self._ctl_fd, 1 << 16)
                 if not chunk:
-                    self._proc.wait(5.0)
-                    raise SamplerError(
-                        f"the sampling process ended while starting ({self._how_ended()})"
-                    )
+                    raise SamplerError(self._exit_reason(starting=True))
                 buf += chunk
                 if len(buf) >= 4 and len(buf) >= 4 + int.from_bytes(buf[:4], "little"):
                     break
@@ -327,6 +360,17 @@ class SamplerProcess:
     def fileno(self) -> int:
         return self._data_fd
 
+    def go(self) -> None:
+        """Start sampling: the child holds back until the daemon reads, as the inline
+        loop reads nothing before it runs (no backlog of the start-up's seconds)."""
+        stdin = self._proc.stdin
+        if stdin is not None and not stdin.closed:
+            try:
+                stdin.write(b"g")
+                stdin.close()
+            except BrokenPipeError:
+                self._end(self._exit_reason())
+
     @property
     def ended(self) -> str:
         """Why the child ended ("" while it runs)."""
@@ -335,42 +379,47 @@ class SamplerProcess:
     def drain(
         self, on_imu: Callable[[ImuSample], None], on_mag: Callable[[MagSample], None]
     ) -> bool:
-        """Hand every sample that has arrived to ``on_imu`` / ``on_mag``, in order, and
-        take the counters; False once the child has ended (see :attr:`ended`)."""
+        """Hand the samples that have arrived to ``on_imu`` / ``on_mag``, in order, and
+        take the counters; at most one read's worth (about 200 samples) per call, so that
+        the loop's other work goes on while a backlog is worked off (the fd stays
+        readable). False once the child has ended (see :attr:`ended`)."""
         if self._ended:
             return False
         self._on_imu, self._on_mag = on_imu, on_mag
-        fd = self._data_fd
-        while True:
-            try:
-                chunk = os.read(fd, 1 << 16)
-            except BlockingIOError:
-                return True
-            except OSError as exc:
-                self._end(f"the sampling process's pipe failed: {exc}")
-                return False
-            if not chunk:
-                self._end(self._exit_reason())
-                return False
-            buf = self._buf
-            buf += chunk
+        try:
+            chunk = os.read(self._data_fd, _READ_BYTES)
+        except BlockingIOError:
+            return True
+        except OSError as exc:
+            self._end(f"the sampling process's pipe failed: {exc}")
+            return False
+        if not chunk:
+            self._end(self._exit_reason())
+            return False
+        buf = self._buf
+        buf += chunk
+        try:
             used = decode(buf, self)
-            del buf[:used]
-            if self._ended:
-                return False
-            if len(chunk) < 1 << 16:
-                return True
+        except (SamplerError, UnicodeDecodeError) as exc:
+            self._end(f"the sampling process's stream is corrupt: {exc}")
+            return False
+        del buf[:used]
+        return not self._ended
 
-    def _how_ended(self) -> str:
+    def _exit_reason(self, *, starting: bool = False) -> str:
+        """Why the child is gone, from its exit status."""
+        with contextlib.suppress(subprocess.TimeoutExpired):
+            self._proc.wait(5.0)
         code = self._proc.poll()
         if code is None:
-            return "still running"
-        return f"killed by signal {-code}" if code < 0 else f"exit code {code}"
-
-    def _exit_reason(self) -> str:
-        with contextlib.suppress(subprocess.TimeoutExpired):
-            self._proc.wait(1.0)
-        return f"the sampling process ended ({self._how_ended()})"
+            how = "it closed its pipe"
+        elif code < 0:
+            how = f"killed by signal {-code}"
+        elif code == _EXIT_TERMINATED:
+            how = "stopped by SIGTERM"
+        else:
+            how = f"exit code {code}"
+        return f"the sampling process ended{' while starting' if starting else ''} ({how})"
 
     def _end(self, reason: str) -> None:
         if not self._ended:
@@ -417,12 +466,17 @@ class SamplerProcess:
 
     def close(self) -> None:
         """Stop the child (SIGTERM: it stops the magnetometer and releases the chips),
-        killing it if it does not end in 5 s. Idempotent."""
+        killing it if it does not end in 2 s. Idempotent."""
         if self._closed:
             return
         self._closed = True
         proc = self._proc
+        # The read end first: a child blocked writing to a full pipe then gets EPIPE.
+        os.close(self._data_fd)
         try:
+            if proc.stdin is not None and not proc.stdin.closed:
+                with contextlib.suppress(OSError):
+                    proc.stdin.close()
             if proc.poll() is None:
                 proc.terminate()
                 try:
@@ -434,19 +488,20 @@ class SamplerProcess:
                     proc.kill()
                     proc.wait(5.0)
         finally:
-            os.close(self._data_fd)
             os.close(self._ctl_fd)
 
 
 # -- the child's side --
 
 
-class _Stop(BaseException):
-    """SIGTERM in the child: unwinds the sampling loop so the chips are released."""
+_stopping = False
+"""SIGTERM came: the sampling loop ends at its next wake and releases the chips."""
 
 
-def _raise_stop(signum: int, frame: object) -> None:
-    raise _Stop
+def _on_sigterm(signum: int, frame: object) -> None:
+    global _stopping
+    _stopping = True
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)  # once is enough (systemd, then close())
 
 
 def _die_with_parent() -> None:
@@ -509,7 +564,7 @@ class _PipeSink:
             if state != self._state:
                 self._state = state
                 self._write(_encode_state(*state))
-        return False
+        return _stopping
 
 
 _CHILD = "from sinsd.daemon.sampler import child_main; child_main()"
@@ -520,27 +575,55 @@ def _send(fd: int, msg: tuple[Any, ...]) -> None:
     os.write(fd, len(data).to_bytes(4, "little") + data)
 
 
+def _read_exact(fd: int, n: int) -> bytes:
+    data = b""
+    while len(data) < n:
+        chunk = os.read(fd, n - len(data))
+        if not chunk:
+            raise EOFError("the daemon closed the sampling process's input")
+        data += chunk
+    return data
+
+
+def _await_go(fd: int) -> bool:
+    """Wait for the daemon's go (True); False if it closed our input or SIGTERM came."""
+    while not _stopping:
+        if select.select([fd], [], [], 0.2)[0]:
+            return os.read(fd, 1) == b"g"
+    return False
+
+
 def child_main() -> None:
-    """The sampling process (argv: data fd, control fd, the daemon's pid; the spec
-    pickled on stdin): bring-up, then run_sync until SIGTERM."""
-    signal.signal(signal.SIGTERM, _raise_stop)
+    """The sampling process (argv: data fd, control fd, the daemon's pid; on stdin the
+    spec, length-prefixed pickle, then the go): bring-up, then run_sync until SIGTERM."""
+    signal.signal(signal.SIGTERM, _on_sigterm)
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C reaches the daemon, which stops us
     fd, ctl, parent = (int(a) for a in sys.argv[1:4])
     _die_with_parent()
     if os.getppid() != parent:  # the daemon died before the line above
         return
-    spec: _Spec = pickle.load(sys.stdin.buffer)
+    import faulthandler
+
+    faulthandler.enable()
+    spec: _Spec = pickle.loads(_read_exact(0, int.from_bytes(_read_exact(0, 4), "little")))
     logging.basicConfig(level=spec.log_level, format="sinsd: sampler: %(levelname)s: %(message)s")
+    try:
+        fcntl.fcntl(fd, getattr(fcntl, "F_SETPIPE_SZ", 1031), _PIPE_BYTES)
+    except OSError as exc:
+        log.warning("the pipe to the daemon stays at 64 KiB (%s): 0.4 s of samples at 2 kHz", exc)
+    sys.exit(_sample(spec, fd, ctl))
+
+
+def _sample(spec: _Spec, fd: int, ctl: int) -> int:
+    """Bring-up (its result on ``ctl``), the daemon's go, then the sampling loop; the
+    process's exit status."""
     import gc
 
     from sinsd.daemon import realtime
     from sinsd.daemon.factory import HardwareFactory, SimFactory, open_sensors
     from sinsd.daemon.sensors import run_sync
 
-    with contextlib.suppress(OSError):
-        fcntl.fcntl(fd, getattr(fcntl, "F_SETPIPE_SZ", 1031), _PIPE_BYTES)  # else 64 KiB
     sensors = None
-    failed = False
     try:
         try:
             factory: Any = (
@@ -549,26 +632,31 @@ def child_main() -> None:
                 else HardwareFactory(spec.hw)
             )
             sensors = open_sensors(factory, spec.hw)
-        except (HardwareError, ValueError, OSError) as exc:
+            sched = Sched()
+            realtime.apply(spec.daemon, sched)
+            mag = sensors.mag
+            info: dict[str, Any] = {
+                "description": sensors.description,
+                "imu_rate_hz": sensors.imu_rate_hz,
+                "mag_rate_hz": sensors.mag_rate_hz,
+                "mag": mag is not None,
+                "mag_drdy": mag is not None and mag.drdy is not None,
+                "sched": dataclasses.asdict(sched),
+            }
+            if spec.sim is not None:
+                info["ideal_calibration"] = factory.ideal_calibration
+                info["world_tid"] = factory.world_thread_id
+        except Exception as exc:  # all of it is the bring-up's: the daemon says why
+            if not isinstance(exc, HardwareError | ValueError | OSError):
+                log.exception("bring-up failed")
             _send(ctl, ("error", type(exc).__name__, str(exc)))
-            failed = True
-            return
-        sched = Sched()
-        realtime.apply(spec.daemon, sched)
-        mag = sensors.mag
-        info: dict[str, Any] = {
-            "description": sensors.description,
-            "imu_rate_hz": sensors.imu_rate_hz,
-            "mag_rate_hz": sensors.mag_rate_hz,
-            "mag": mag is not None,
-            "mag_drdy": mag is not None and mag.drdy is not None,
-            "sched": dataclasses.asdict(sched),
-        }
-        if spec.sim is not None:
-            info["ideal_calibration"] = factory.ideal_calibration
-            info["world_tid"] = factory.world_thread_id
+            return 1
         _send(ctl, ("ready", info))
         os.close(ctl)
+        if not _await_go(0):
+            return _EXIT_TERMINATED if _stopping else 0
+        assert sensors.imu.drdy is not None
+        sensors.imu.drdy.read_events()  # edges while the daemon got ready belong to no sample
         sink = _PipeSink(fd, sensors, factory.clock_ns)
         on_imu = _stall_hook(spec.sim, factory.clock_ns) if spec.sim is not None else None
         gc.collect()
@@ -577,26 +665,24 @@ def child_main() -> None:
             sensors,
             sink,  # type: ignore[arg-type]
             2**62,
-            imu_timeout_s=spec.daemon.imu_timeout_s,
+            # The daemon's own timeout comes first and names the cause from the counters.
+            imu_timeout_s=2.0 * spec.daemon.imu_timeout_s,
             stall_s=spec.daemon.stall_s,
             on_imu=on_imu,
             tick=sink.tick,
         )
-    except _Stop:
-        pass
+        return _EXIT_TERMINATED if _stopping else 0
     except BrokenPipeError:
-        pass  # the daemon is gone
-    except BaseException as exc:  # whatever it was, the daemon is told
+        return 0  # the daemon is gone
+    except Exception as exc:  # whatever it was, the daemon is told
         with contextlib.suppress(OSError):
             os.write(fd, _encode_fatal(f"sampling failed: {exc}"))
         if not isinstance(exc, HardwareError):
             log.exception("sampling failed")
+        return 1
     finally:
         if sensors is not None:
-            with contextlib.suppress(_Stop):
-                sensors.close()
-        if failed:
-            sys.exit(1)  # the bring-up failed, and the daemon was told why
+            sensors.close()
 
 
 def _stall_hook(sim: SimConfig, clock_ns: Callable[[], int]) -> Callable[[ImuSample], None] | None:

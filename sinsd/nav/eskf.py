@@ -854,8 +854,8 @@ class ErrorStateFilter:
                 _lapack.inv(u.S, out=u.Sinv)
         np.matmul(u.PHt, u.Sinv, out=u.K)
         np.matmul(u.K, u.y, out=u.dx)
-        # P −= K (PHᵀ)ᵀ, symmetrised. For a consider b_a (gain rows zeroed) the Joseph
-        # form reduces to the same except in the b_a block, which stays.
+        # P −= K (PHᵀ)ᵀ, symmetrised. For a consider block (b_a, b_g: gain rows zeroed)
+        # the Joseph form reduces to the same except in that block, which stays.
         np.matmul(u.K, u.PHt.T, out=u.KS)
         for a in consider:
             u.dx[a].fill(0.0)
