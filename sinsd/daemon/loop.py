@@ -44,7 +44,7 @@ from sinsd.daemon.factory import HardwareFactory, SimFactory, open_sensors
 from sinsd.daemon.health import Health
 from sinsd.daemon.publish import Publisher, Ros2Sink
 from sinsd.daemon.sampler import SamplerError, SamplerProcess
-from sinsd.daemon.sensors import Sensors
+from sinsd.daemon.sensors import Sensors, stall_hook
 from sinsd.hw.bus import DataReadyTimeoutError, HardwareError
 from sinsd.nav.navigator import Navigator
 from sinsd.pipeline import Fanout, Pipeline
@@ -130,6 +130,8 @@ class Daemon:
         self._mag_timer: asyncio.TimerHandle | None = None
         self._status = st.Status()
         self._t_wake_ns = 0
+        self._stall: Any = None
+        """``[sim] loop_stall_s`` hook of the inline loop."""
         self.health: Health | None = None
 
     @property
@@ -285,11 +287,6 @@ class Daemon:
         for sig in (signal.SIGTERM, signal.SIGINT):
             loop.add_signal_handler(sig, stop.set)
         sensors = self.sensors
-        sim = self.cfg.sim if self.sim else None
-        self._stall_after_ns = (
-            round(sim.loop_stall_after_s * NS_PER_S) if sim and sim.loop_stall_s > 0 else 0
-        )
-        self._stall_s = sim.loop_stall_s if sim else 0.0
         wd = self.notifier.watchdog_period_s
         self._wd_period_ns = round(wd * NS_PER_S) if wd else 0
         self._wd_next_ns = 0
@@ -301,6 +298,12 @@ class Daemon:
         gc.collect()
         gc.freeze()
         self._t_start_ns = time.monotonic_ns()
+        # (With the sampling process, the child runs the hook: it is the sampling loop.)
+        self._stall = (
+            stall_hook(self.cfg.sim if self.sim else None, time.monotonic_ns)
+            if isinstance(sensors, Sensors)
+            else None
+        )
         assert self.health is not None
         self.health.restart(self._t_start_ns)
         fds: list[int] = []
@@ -375,19 +378,13 @@ class Daemon:
         if s is None:
             return  # a spurious wake-up or a dropped burst, counted
         if s.missed and self.pipeline.last_imu_ns >= 0:
-            stall_s = self.cfg.daemon.stall_s
-            gap_s = sensors.note_missed(s, self.pipeline.last_imu_ns, stall_s)
-            if gap_s > stall_s:
-                log.warning("sampling loop stalled %.3f s: %d samples missed", gap_s, s.missed)
+            sensors.note_missed(s, self.pipeline.last_imu_ns, self.cfg.daemon.stall_s)
         self._t_wake_ns = t_wake
         if not self._take_imu(s):
             self._remove_reader(sensors.imu.drdy)
             return
-        t = s.t_ns
-        if self._stall_after_ns and t - self._t_start_ns >= self._stall_after_ns:
-            self._stall_after_ns = 0
-            log.warning("test hook: stalling the sampling loop for %g s", self._stall_s)
-            time.sleep(self._stall_s)
+        if self._stall is not None:
+            self._stall(s)
 
     def _take_imu(self, s: ImuSample) -> bool:
         """One IMU sample into the pipeline (and the watchdog fed); False if the navigator

@@ -523,7 +523,7 @@ class _PipeSink:
         self.clock_ns = clock_ns
         self.last_imu_ns = -1
         self._next_stats_ns = 0
-        self._state = ("", "")
+        self._imu_off = self._mag_off = ""
         # One record buffer per kind, packed in place: nothing allocated per sample.
         self._imu_rec = imu_record()
         self._mag_rec = mag_record()
@@ -546,9 +546,9 @@ class _PipeSink:
     def tick(self) -> bool:
         """At every wake of the loop: the counters if due, the service state if changed."""
         sensors = self.sensors
-        state = (sensors.imu_off, sensors.mag_off)
+        changed = sensors.imu_off != self._imu_off or sensors.mag_off != self._mag_off
         now = self.clock_ns()
-        if state != self._state or now >= self._next_stats_ns:
+        if changed or now >= self._next_stats_ns:
             self._next_stats_ns = now + round(STATS_PERIOD_S * NS_PER_S)
             mag = sensors.mag
             self._write(
@@ -561,9 +561,9 @@ class _PipeSink:
                     }
                 )
             )
-            if state != self._state:
-                self._state = state
-                self._write(_encode_state(*state))
+            if changed:
+                self._imu_off, self._mag_off = sensors.imu_off, sensors.mag_off
+                self._write(_encode_state(self._imu_off, self._mag_off))
         return _stopping
 
 
@@ -621,7 +621,7 @@ def _sample(spec: _Spec, fd: int, ctl: int) -> int:
 
     from sinsd.daemon import realtime
     from sinsd.daemon.factory import HardwareFactory, SimFactory, open_sensors
-    from sinsd.daemon.sensors import run_sync
+    from sinsd.daemon.sensors import run_sync, stall_hook
 
     sensors = None
     try:
@@ -658,7 +658,7 @@ def _sample(spec: _Spec, fd: int, ctl: int) -> int:
         assert sensors.imu.drdy is not None
         sensors.imu.drdy.read_events()  # edges while the daemon got ready belong to no sample
         sink = _PipeSink(fd, sensors, factory.clock_ns)
-        on_imu = _stall_hook(spec.sim, factory.clock_ns) if spec.sim is not None else None
+        on_imu = stall_hook(spec.sim, factory.clock_ns)
         gc.collect()
         gc.freeze()
         run_sync(
@@ -683,20 +683,3 @@ def _sample(spec: _Spec, fd: int, ctl: int) -> int:
     finally:
         if sensors is not None:
             sensors.close()
-
-
-def _stall_hook(sim: SimConfig, clock_ns: Callable[[], int]) -> Callable[[ImuSample], None] | None:
-    """``[sim] loop_stall_s``: stall the sampling loop once, ``loop_stall_after_s`` in."""
-    if sim.loop_stall_s <= 0:
-        return None
-    start_ns = clock_ns()
-    after_ns = round(sim.loop_stall_after_s * NS_PER_S)
-    done = [False]
-
-    def hook(s: ImuSample) -> None:
-        if not done[0] and s.t_ns - start_ns >= after_ns:
-            done[0] = True
-            log.warning("test hook: stalling the sampling loop for %g s", sim.loop_stall_s)
-            time.sleep(sim.loop_stall_s)
-
-    return hook

@@ -10,11 +10,12 @@ from __future__ import annotations
 
 import contextlib
 import logging
+import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Protocol
 
-from sinsd.config import DaemonConfig, HardwareConfig
+from sinsd.config import DaemonConfig, HardwareConfig, SimConfig
 from sinsd.conventions import NS_PER_S
 from sinsd.hw import adis16470, rm3100
 from sinsd.hw.bus import ClosesOnExit, DataReadyTimeoutError, HardwareError
@@ -24,7 +25,7 @@ if TYPE_CHECKING:
     from sinsd.daemon.factory import Factory
     from sinsd.pipeline import Pipeline
 
-__all__ = ["SampleConsumer", "SensorCounters", "Sensors", "run_sync"]
+__all__ = ["SampleConsumer", "SensorCounters", "Sensors", "run_sync", "stall_hook"]
 
 log = logging.getLogger("sinsd")
 
@@ -175,7 +176,8 @@ class Sensors(ClosesOnExit):
     def note_missed(self, s: ImuSample, prev_t_ns: int, stall_s: float) -> float:
         """The chip counted samples we never read (``s.missed``) in the gap since
         ``prev_t_ns``, s (returned). Without failed bursts in it the reader was late: a gap
-        over ``stall_s`` counts as a stall; with them the chip was (they are counted)."""
+        over ``stall_s`` counts as a stall, and is logged; with them the chip was (they are
+        counted)."""
         gap_s = (s.t_ns - prev_t_ns) / NS_PER_S
         st = self.imu.stats
         bad = st.corrupt_bursts + st.bus_errors + st.stale_samples
@@ -184,6 +186,7 @@ class Sensors(ClosesOnExit):
             c = self.counters
             c.loop_stalls += 1
             c.longest_stall_s = max(c.longest_stall_s, gap_s)
+            log.warning("sampling loop stalled %.3f s: %d samples missed", gap_s, s.missed)
         return gap_s
 
     def close(self) -> None:
@@ -258,11 +261,7 @@ def run_sync(
                 s = None
             if s is not None:
                 if s.missed and pipeline.last_imu_ns >= 0:
-                    gap_s = sensors.note_missed(s, pipeline.last_imu_ns, stall_s)
-                    if gap_s > stall_s:
-                        log.warning(
-                            "sampling loop stalled %.3f s: %d samples missed", gap_s, s.missed
-                        )
+                    sensors.note_missed(s, pipeline.last_imu_ns, stall_s)
                 last_imu_ns = clock()  # the reader's clock: a stamp may step back
                 pipeline.imu(s)
                 if on_imu is not None:
@@ -284,3 +283,23 @@ def run_sync(
                     pipeline.mag(m)
         except HardwareError as exc:
             sensors.mag_failed(exc)
+
+
+def stall_hook(
+    sim: SimConfig | None, clock_ns: Callable[[], int]
+) -> Callable[[ImuSample], None] | None:
+    """``[sim] loop_stall_s`` (a test hook): stall the sampling loop once, for that long,
+    ``loop_stall_after_s`` after now; call it with each IMU sample. None when unset."""
+    if sim is None or sim.loop_stall_s <= 0:
+        return None
+    due_ns = clock_ns() + round(sim.loop_stall_after_s * NS_PER_S)
+    done = False
+
+    def hook(s: ImuSample) -> None:
+        nonlocal done
+        if not done and s.t_ns >= due_ns:
+            done = True
+            log.warning("test hook: stalling the sampling loop for %g s", sim.loop_stall_s)
+            time.sleep(sim.loop_stall_s)
+
+    return hook
