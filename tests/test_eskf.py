@@ -12,7 +12,7 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 import synthetic
-from sinsd.nav import quat
+from sinsd.nav import kernels, quat
 from sinsd.nav.eskf import (
     BA,
     BG,
@@ -26,6 +26,7 @@ from sinsd.nav.eskf import (
     chi2_quantile,
 )
 from sinsd.nav.navigator import Navigator, NavigatorParams
+from sinsd.params import ParamError
 from sinsd.samples import ImuSample, NavFlags
 
 G = synthetic.G
@@ -640,7 +641,7 @@ def test_between_filter_steps_the_strapdown_runs_and_the_flags_hold(rate_hz):
     orig = nav.ins.propagate
 
     def counting():
-        props.append(nav.ins._dt_sum)
+        props.append(nav.ins.pending()[0])
         return orig()
 
     nav.ins.propagate = counting
@@ -684,7 +685,7 @@ def test_filter_steps_are_counted_in_samples_whatever_the_stamps_jitter(update_p
     nav = Navigator(params)
     props = []
     orig = nav.ins.propagate
-    nav.ins.propagate = lambda: props.append(nav.ins._n_sum) or orig()
+    nav.ins.propagate = lambda: props.append(nav.ins.pending()[1]) or orig()
     aligned = 0
     for k in range(len(s.t_ns)):
         aligned += bool(nav.step_imu(synthetic.imu_sample(s, k)).flags & NavFlags.ALIGNED)
@@ -730,21 +731,32 @@ def _reference_strapdown(f: ErrorStateFilter, dt: float, w_m: np.ndarray, f_m: n
     return q, v, pos, a_lp, dyn2
 
 
+def _kernel_or_skip(kernel: str) -> str:
+    if kernel == "numba" and kernels.compiled()[0] is None:
+        pytest.skip(kernels.compiled()[1])
+    return kernel
+
+
+@pytest.mark.parametrize("kernel", ["python", "numba"])
 @pytest.mark.parametrize(
     ("dt", "internal_hz", "excess"),
     [(0.0005, 2000.0, 0.0), (0.01, 2000.0, 0.0), (0.005, None, 0.0), (0.005, 2000.0, 1.0)],
 )
-def test_the_scalar_integration_is_the_strapdown_equations(dt, internal_hz, excess):
+def test_the_scalar_integration_is_the_strapdown_equations(dt, internal_hz, excess, kernel):
     """Random rates (up to 5 rad/s) and specific forces, one sample at a time: the
-    filter's hand-unrolled integration against the same equations in numpy and scipy
-    (with a vehicle's horizontal excess too, its variances taken from P)."""
-    f = _filter(5, imu_internal_rate_hz=internal_hz, acc_excess_weight=excess)
+    filter's hand-unrolled integration, in Python floats and compiled, against the same
+    equations in numpy and scipy (with a vehicle's horizontal excess too, its variances
+    taken from P)."""
+    kernel = _kernel_or_skip(kernel)
+    f = _filter(5, imu_internal_rate_hz=internal_hz, acc_excess_weight=excess, kernel=kernel)
     rng = np.random.default_rng(1)
     for _ in range(200):
         w = rng.normal(0.0, 2.0, 3)
         fm = f.u_n @ quat.to_dcm(f.q_nb) + rng.normal(0.0, 1.0, 3)
+        f._sync()  # the reference reads the low-passes' state
         want = _reference_strapdown(f, dt, w, fm)
         f.integrate(dt, w, fm)
+        f._sync()
         for got, ref in zip((f.q_nb, f.v_n, f.p_n, f._a_lp, f._dyn2), want, strict=True):
             np.testing.assert_allclose(got, ref, rtol=1e-12, atol=1e-12)
         if f.due():
@@ -830,3 +842,34 @@ def test_a_gentle_start_swallowed_by_a_rest_leaves_the_gyro_bias_alone():
     true_b = np.array(spec.C_bs_imu) @ run.gyro_bias_s_rad_s[n - 1]
     err_deg_s = np.degrees(nav.ins.b_g - true_b)
     assert np.max(np.abs(err_deg_s[:2])) < 0.025
+
+
+def test_the_compiled_strapdown_navigates_as_the_float_one():
+    """The navigator with the numba kernel and with Python floats, the same turning run
+    at 400 Hz (eight samples a filter step): the same solution at every sample, to
+    rounding (the kernel's sin/cos may differ from libm's in the last bit)."""
+    _kernel_or_skip("numba")
+    s = synthetic.rotating(400.0, 6.0, [(3.0, [0.2, -0.1, 0.5])], seed=4)
+    out = {}
+    for kernel in ("python", "numba"):
+        params = NavigatorParams(align_max_s=3.0)
+        params = dataclasses.replace(params, eskf=dataclasses.replace(params.eskf, kernel=kernel))
+        nav = Navigator(params)
+        assert (nav.ins._kernel is None) == (kernel == "python")
+        rows = []
+        for k in range(len(s.t_ns)):
+            nav.push_mag(synthetic.mag_sample(s, k))
+            sol = nav.step_imu(synthetic.imu_sample(s, k))
+            rows.append((*sol.q_nb, *sol.v_n_m_s, *sol.p_n_m, *sol.p_var_m2, int(sol.flags)))
+        out[kernel] = np.array(rows)
+    aligned = (out["python"][:, -1].astype(int) & int(NavFlags.ALIGNED)) > 0
+    assert aligned.sum() > 1000
+    np.testing.assert_array_equal(out["numba"][:, -1], out["python"][:, -1])
+    np.testing.assert_allclose(out["numba"][:, :-1], out["python"][:, :-1], rtol=1e-9, atol=1e-12)
+
+
+def test_a_kernel_asked_for_that_cannot_run_is_a_clear_error(monkeypatch):
+    monkeypatch.setattr(kernels, "compiled", lambda: (None, "numba is not installed"))
+    with pytest.raises(ParamError, match="kernel = 'numba': numba is not installed"):
+        ErrorStateFilter(EskfParams(kernel="numba"))
+    assert ErrorStateFilter(EskfParams(kernel="auto"))._kernel is None

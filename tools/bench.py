@@ -34,6 +34,7 @@ import numpy as np
 
 from sinsd import config
 from sinsd.conventions import G0_M_S2
+from sinsd.nav import kernels as nav_kernels
 from sinsd.nav.navigator import Navigator
 from sinsd.pipeline import Pipeline
 from sinsd.recording import SensorCsvWriter, read_sensor_csv
@@ -42,6 +43,7 @@ from sinsd.sim.sensor_errors import Adis16470Errors, MagneticEnvironment
 from sinsd.sim.trajectory import make_trajectory, render_truth
 
 ROOT = Path(__file__).resolve().parents[1]
+_KERNEL_NAMES = {"numba": "numba strapdown", "python": "Python floats"}
 sys.path.insert(0, str(ROOT / "tests"))
 
 
@@ -63,14 +65,15 @@ def _stats(ns: list[int]) -> tuple[float, float, float]:
     return float(np.median(a)), p99, float(a.mean())
 
 
-def bench_sinsd(t_ns, omega, f, mag, rate_hz, divider):
-    """(median, p99, mean µs per step after the alignment, allocations per step, steps)."""
+def bench_sinsd(t_ns, omega, f, mag, rate_hz, divider, kernel: str = "auto"):
+    """(median, p99, mean µs per step after the alignment, allocations per step, steps),
+    with the strapdown ``[eskf] kernel`` given."""
     from alloc_counter import count_array_allocations
 
     imu = [ImuSample(int(t), tuple(w), tuple(a)) for t, w, a in zip(t_ns, omega, f, strict=True)]
     field = [MagSample(int(t), tuple(m)) if k % divider == 0 else None
              for k, (t, m) in enumerate(zip(t_ns, mag, strict=True))]  # fmt: skip
-    nav = Navigator(config.load(None).navigation)
+    nav = Navigator(config.override(config.load(None), "eskf.kernel", kernel).navigation)
     pipe = Pipeline(nav, imu_period_s=1.0 / rate_hz)
     k = 0
     while not nav.aligned and k < len(imu):
@@ -177,8 +180,11 @@ _AHRS_REPLAY = textwrap.dedent(
 )
 
 
-def bench_replay(t_ns, omega, f, mag, rate_hz, divider, tmp: Path) -> dict[str, float]:
-    """µs per IMU sample, whole process, for `sinsd replay` and an ahrs EKF script."""
+def bench_replay(
+    t_ns, omega, f, mag, rate_hz, divider, tmp: Path, kernels: tuple[str, ...]
+) -> dict[str, float]:
+    """µs per IMU sample, whole process, for `sinsd replay` (with each strapdown kernel
+    given) and an ahrs EKF script."""
     csv_path = tmp / "run.csv"
     with open(csv_path, "w", encoding="utf-8", newline="") as fh:
         w = SensorCsvWriter(fh)
@@ -189,12 +195,16 @@ def bench_replay(t_ns, omega, f, mag, rate_hz, divider, tmp: Path) -> dict[str, 
     t0 = time.perf_counter()
     rows = sum(1 for _ in read_sensor_csv(csv_path))
     out["reading the sensor CSV (in process), per row"] = (time.perf_counter() - t0) / rows * 1e6
-    for name, cmd in (
-        ("sinsd replay", [sys.executable, "-m", "sinsd", "replay", str(csv_path), "--out",
-                          os.devnull]),
-        ("ahrs EKF (script)", [sys.executable, "-c", _AHRS_REPLAY, str(csv_path),
-                               str(rate_hz)]),
-    ):  # fmt: skip
+    runs = []
+    for kernel in kernels:
+        cfg = tmp / f"{kernel}.toml"
+        cfg.write_text(f'[eskf]\nkernel = "{kernel}"\n', encoding="utf-8")
+        runs.append((f"sinsd replay ({_KERNEL_NAMES[kernel]})",
+                     [sys.executable, "-m", "sinsd", "replay", str(csv_path), "--config",
+                      str(cfg), "--out", os.devnull]))  # fmt: skip
+    runs.append(("ahrs EKF (script)",
+                 [sys.executable, "-c", _AHRS_REPLAY, str(csv_path), str(rate_hz)]))  # fmt: skip
+    for name, cmd in runs:
         t0 = time.perf_counter()
         proc = subprocess.run(cmd, capture_output=True, text=True)
         if proc.returncode != 0:
@@ -213,9 +223,17 @@ def main(argv: list[str] | None = None) -> int:
                     help="also run the daemon benchmark this long (0: not)")  # fmt: skip
     args = ap.parse_args(argv)
     t_ns, omega, f, mag = _run(args.rate_hz, args.duration_s)
+    kernels = ("numba", "python") if nav_kernels.compiled()[0] is not None else ("python",)
+    if len(kernels) == 1:
+        why = nav_kernels.compiled()[1]
+        print(f"bench: the compiled strapdown skipped: {why}", file=sys.stderr)
     rows = []
-    med, p99, mean, allocs, n = bench_sinsd(t_ns, omega, f, mag, args.rate_hz, args.mag_divider)
-    rows.append(("sinsd navigator (eskf)", med, p99, mean, n))
+    allocs = {}
+    for kernel in kernels:
+        med, p99, mean, allocs[kernel], n = bench_sinsd(
+            t_ns, omega, f, mag, args.rate_hz, args.mag_divider, kernel
+        )
+        rows.append((f"sinsd navigator (eskf, {_KERNEL_NAMES[kernel]})", med, p99, mean, n))
     for name, (m, p, a, k) in bench_others(omega, f, mag, args.rate_hz).items():
         rows.append((name, m, p, a, k))
     print(f"## per-step cost at {args.rate_hz:g} Hz ({args.duration_s:g} s handheld run)\n")
@@ -223,17 +241,21 @@ def main(argv: list[str] | None = None) -> int:
     print("|---|---|---|---|---|")
     for name, m, p, a, k in rows:
         print(f"| {name} | {m:.1f} | {p:.1f} | {a:.1f} | {k} |")
-    print(f"\nsinsd navigator: {allocs:.3f} array allocations per step\n")
+    for kernel, a in allocs.items():
+        print(f"\nsinsd navigator ({_KERNEL_NAMES[kernel]}): {a:.3f} array allocations per step")
+    print()
     with tempfile.TemporaryDirectory() as tmp:
-        rep = bench_replay(t_ns, omega, f, mag, args.rate_hz, args.mag_divider, Path(tmp))
+        rep = bench_replay(t_ns, omega, f, mag, args.rate_hz, args.mag_divider, Path(tmp), kernels)
     print("## replay, whole process, µs per IMU sample\n")
     print("| | µs/sample |")
     print("|---|---|")
     for name, us in rep.items():
         print(f"| {name} | {us:.1f} |")
-    if "ahrs EKF (script)" in rep and "sinsd replay" in rep:
-        a, b = rep["ahrs EKF (script)"], rep["sinsd replay"]
-        print(f"\nsinsd replay is {a / b:.2f}× the ahrs EKF's speed")
+    for kernel in kernels:
+        name = f"sinsd replay ({_KERNEL_NAMES[kernel]})"
+        if "ahrs EKF (script)" in rep and name in rep:
+            a, b = rep["ahrs EKF (script)"], rep[name]
+            print(f"\n{name} is {a / b:.2f}× the ahrs EKF's speed")
     if args.daemon_s > 0:
         print(f"\n## daemon at 2000 Hz IMU, 146 Hz field, {args.daemon_s:g} s\n", flush=True)
         subprocess.run([sys.executable, str(ROOT / "tools" / "bench_daemon.py"), "--imu-rate",

@@ -32,7 +32,9 @@ state and a reset of δx:
 
 Every innovation gets a χ² test at ``gate_probability``; a failed one is not thrown
 away but down-weighted (R scaled until it passes), so no sensor is shut out for
-long while it still carries information. Nothing is allocated per step.
+long while it still carries information. Nothing is allocated per step. The
+per-sample integration runs in Python floats or, where numba is installed, compiled
+(``nav.kernels``: the same numbers to rounding; ``kernel``).
 """
 
 from __future__ import annotations
@@ -46,8 +48,19 @@ import numpy as np
 from numpy.linalg import _umath_linalg as _lapack  # gufuncs that accept out=
 
 from sinsd.conventions import DEG
-from sinsd.nav import quat
-from sinsd.params import param, validate
+from sinsd.nav import kernels, quat
+from sinsd.nav.kernels import (
+    X_A_LP,
+    X_AN,
+    X_BA,
+    X_BG,
+    X_CF_SUM,
+    X_OM,
+    X_P,
+    X_Q,
+    X_V,
+)
+from sinsd.params import ParamError, param, validate
 
 TH, VEL, POS, BG, BA = (slice(3 * i, 3 * i + 3) for i in range(5))
 """Error-state slots: attitude (nav axes), velocity, position, gyro bias, accel bias."""
@@ -111,6 +124,13 @@ class EskfParams:
         "the strapdown integrates every sample. At sample periods of this or longer every "
         "sample is a filter step (the default: up to 200 Hz); 0.0005 steps at every "
         "sample up to 2 kHz, at three times the cost there",
+    )
+    kernel: str = param(
+        "auto",
+        choices=("auto", "numba", "python"),
+        doc="the per-sample strapdown: compiled by numba (pip install 'sinsd[fast]'; "
+        "the same numbers to rounding), or Python floats; auto: numba where it is "
+        "installed and compiles",
     )
     gyro_noise_floor_rad_s_rthz: float = param(
         1e-4,
@@ -430,15 +450,20 @@ class ErrorStateFilter:
         self.params = params
         p = params
         self.counters = EskfCounters()
-        self.q_nb = quat.IDENTITY.copy()
-        self.v_n = np.zeros(3)
-        self.p_n = np.zeros(3)
-        self.b_g = np.zeros(3)
-        self.b_a = np.zeros(3)
-        self.omega_b = np.zeros(3)
-        """Bias-corrected angular rate of the last step, body axes, rad/s."""
-        self.a_n = np.zeros(3)
-        """Estimated linear acceleration of the last step, nav axes, m/s²."""
+        # The nominal state lives in one flat buffer (views below) that the compiled
+        # strapdown takes whole; its per-sample sums follow the views in it.
+        self._x = np.zeros(kernels.N_X)
+        self._c = np.zeros(kernels.N_C)
+        self._bind_state()
+        self.q_nb[:] = quat.IDENTITY
+        self._kernel = None
+        if p.kernel != "python":
+            self._kernel, why = kernels.compiled()
+            if self._kernel is None and p.kernel == "numba":
+                raise ParamError(f"EskfParams.kernel = 'numba': {why}")
+        self._kernel_stale = True
+        """Whether the attributes the kernel's buffers mirror changed (a filter step)."""
+        self._due = False
         self.P = np.zeros((N_ERR, N_ERR))
         self.u_n = np.array([0.0, 0.0, 1.0])
         """Rest specific force in the nav frame (gravity reversed), m/s²."""
@@ -474,8 +499,6 @@ class ErrorStateFilter:
         self._dyn2 = 0.0
         self._excess_s = 0.0
         """How long the horizontal excess has lasted, s."""
-        self._a_lp = np.zeros(3)
-        """Linear acceleration low-passed over ``rest_acc_tau_s``, nav axes, m/s²."""
         self._refused_s = 0.0
         self._proposed = False
         """Whether a rest has been proposed since the speed last changed."""
@@ -491,9 +514,7 @@ class ErrorStateFilter:
         self._Phi = np.eye(N_ERR)
         self._tmp = np.zeros((N_ERR, N_ERR))
         self._C = np.eye(3)
-        self._Ct = self._C.T
-        self._C_flat = self._C.reshape(-1)
-        """C row-major, a view: nine element writes beat quat.to_dcm's."""
+        self._bind_C()
         self._Cf = np.zeros(3)
         self._Cf_last = (0.0, 0.0, 0.0)
         """C f̂ of the last sample integrated, nav axes, m/s²."""
@@ -543,6 +564,31 @@ class ErrorStateFilter:
         self._k = np.zeros(())
         """A scalar operand (a Python float would become a new 0-d array per call)."""
 
+    def _bind_state(self) -> None:
+        x = self._x
+        self.q_nb = x[X_Q : X_Q + 4]
+        self.v_n = x[X_V : X_V + 3]
+        self.p_n = x[X_P : X_P + 3]
+        self.b_g = x[X_BG : X_BG + 3]
+        self.b_a = x[X_BA : X_BA + 3]
+        self.omega_b = x[X_OM : X_OM + 3]
+        """Bias-corrected angular rate of the last step, body axes, rad/s."""
+        self.a_n = x[X_AN : X_AN + 3]
+        """Estimated linear acceleration of the last step, nav axes, m/s²."""
+        self._a_lp = x[X_A_LP : X_A_LP + 3]
+        """Linear acceleration low-passed over ``rest_acc_tau_s``, nav axes, m/s²."""
+
+    def _bind_C(self) -> None:
+        self._Ct = self._C.T
+        self._C_flat = self._C.reshape(-1)
+        """C row-major, a view: nine element writes beat quat.to_dcm's."""
+
+    def __setstate__(self, state: dict[str, object]) -> None:
+        # A copy (copy.deepcopy) copies views as arrays of their own: bind them again.
+        self.__dict__.update(state)
+        self._bind_state()
+        self._bind_C()
+
     # -- set-up ------------------------------------------------------------------
 
     def initialise(
@@ -591,6 +637,7 @@ class ErrorStateFilter:
         self.a_n.fill(0.0)
         self._a_lp.fill(0.0)
         self._excess_P_stale = True
+        self._kernel_stale = True
         self._dyn2 = 0.0
         self._excess_s = 0.0
         self._refused_s = 0.0
@@ -639,6 +686,13 @@ class ErrorStateFilter:
         """Integrate one IMU sample (mean rate and specific force over ``dt_s``, body
         axes, rad/s and m/s²) into the nominal state; the covariance follows at
         :meth:`propagate`."""
+        if self._kernel is not None:
+            if self._kernel_stale:
+                self._push()
+            wx, wy, wz = omega_m_b
+            fx, fy, fz = f_m_b
+            self._due = self._kernel(self._x, self._c, wx, wy, wz, fx, fy, fz, dt_s)
+            return
         # Scalar arithmetic: on 3-vectors a numpy call costs more than its flops.
         p = self.params
         if isinstance(omega_m_b, np.ndarray):
@@ -743,11 +797,73 @@ class ErrorStateFilter:
         """Whether the sample just integrated ends a filter interval: the samples per
         step follow from ``update_period_s`` and the nominal period, so that timestamp
         jitter never merges two samples when every sample is a step."""
+        if self._kernel is not None:
+            return self._due
         return self._n_sum >= self._samples_per_step
+
+    def _push(self) -> None:
+        """The attributes the kernel reads, into its buffers (after a filter step)."""
+        p = self.params
+        if self._excess_P_stale and p.acc_excess_weight > 0.0:
+            self._excess_P = self._excess_expected_P()
+            self._excess_P_stale = False
+        cs, ws = self._Cf_sum, self._w_sum
+        self._x[X_CF_SUM:] = (
+            *cs,
+            *ws,
+            *self._f_m_last,
+            *self._Cf_last,
+            *self._p_prev,
+            *self._w_last,
+            self._dyn2,
+            self._excess_s,
+            self._dt_sum,
+            float(self._n_sum),
+            self._dt_sample,
+        )
+        fip = self._f_int_period_s
+        self._c[:] = (
+            self.g,
+            p.acc_dyn_tau_s,
+            p.acc_dyn_weight,
+            p.rest_acc_tau_s,
+            p.acc_excess_weight,
+            p.acc_excess_max_s,
+            self._r_acc,
+            -1.0 if fip is None else fip,
+            *self._u_f,
+            *self._up_f,
+            self._excess_P,
+            float(self._samples_per_step),
+        )
+        self._kernel_stale = False
+
+    def pending(self) -> tuple[float, int]:
+        """Time, s, and samples integrated since the last propagation."""
+        self._sync()
+        return self._dt_sum, self._n_sum
+
+    def _sync(self) -> None:
+        """The attributes the kernel's buffers mirror, brought up to date."""
+        if self._kernel is not None and not self._kernel_stale:
+            self._pull()
+
+    def _pull(self) -> None:
+        """The kernel's per-sample sums and last-sample values, into the attributes."""
+        v = self._x[X_CF_SUM:].tolist()
+        self._Cf_sum, self._w_sum = v[0:3], v[3:6]
+        self._f_m_last, self._Cf_last = tuple(v[6:9]), tuple(v[9:12])
+        self._p_prev, self._w_last = tuple(v[12:15]), tuple(v[15:18])
+        self._dyn2, self._excess_s, self._dt_sum, n, self._dt_sample = v[18:23]
+        self._n_sum = round(n)
 
     def propagate(self) -> float:
         """Propagate the covariance over the samples integrated since the last call (with
         their mean C f̂); returns that interval, s, for the measurements that follow."""
+        if self._kernel is not None and not self._kernel_stale:
+            # The buffers are ahead of the attributes until the filter step begins.
+            self._pull()
+            self._kernel_stale = True
         T, n = self._dt_sum, self._n_sum
         if T <= 0.0:
             return 0.0
