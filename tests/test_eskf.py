@@ -873,3 +873,48 @@ def test_a_kernel_asked_for_that_cannot_run_is_a_clear_error(monkeypatch):
     with pytest.raises(ParamError, match="kernel = 'numba': numba is not installed"):
         ErrorStateFilter(EskfParams(kernel="numba"))
     assert ErrorStateFilter(EskfParams(kernel="auto"))._kernel is None
+
+
+@pytest.mark.parametrize("m", [1, 2, 3])
+@pytest.mark.parametrize("consider", ["none", "ba", "bg"])
+@pytest.mark.parametrize("gated", [False, True])
+def test_the_compiled_update_is_the_numpy_one(m, consider, gated):
+    """One Kalman update and injection with a random m-dimensional measurement, through
+    numba and through numpy: the same state, covariance and verdict (an innovation
+    made large enough for the gate to down-weight it when ``gated``)."""
+    _kernel_or_skip("numba")
+    blocks = {"none": (), "ba": (BA,), "bg": (BG,)}[consider]
+    rng = np.random.default_rng(m)
+    fs = {k: _filter(8, kernel=k) for k in ("python", "numba")}
+    H = rng.normal(0.0, 1.0, (m, N_ERR))
+    y = rng.normal(0.0, 30.0 if gated else 0.01, m)
+    R = np.diag(rng.uniform(0.5, 2.0, m)) * 1e-4
+    out = {}
+    for k, f in fs.items():
+        f._Cf[:] = (0.3, -0.2, 9.8)
+        u = _Meas(m)
+        u.H[:], u.y[:], u.R[:] = H, y, R
+        full = f._update(u, chi2_quantile(0.999, m), blocks)
+        out[k] = (full, f.q_nb.copy(), f._x.copy(), f.P.copy(), f._C.copy(), u.R.copy())
+    assert out["numba"][0] == out["python"][0] == (not gated)
+    for got, want in zip(out["numba"][1:], out["python"][1:], strict=True):
+        np.testing.assert_allclose(got, want, rtol=1e-9, atol=1e-15)
+    if blocks:
+        np.testing.assert_array_equal(
+            fs["numba"].P[blocks[0], blocks[0]], _filter(8).P[blocks[0], blocks[0]]
+        )
+
+
+def test_the_compiled_propagation_is_the_numpy_one():
+    """Covariance propagation over 5 ms from a filled-in P, moving and turning: Φ and
+    Φ P Φᵀ + Q through numba and through numpy."""
+    _kernel_or_skip("numba")
+    out = {}
+    for k in ("python", "numba"):
+        f = _filter(9, kernel=k)
+        f.omega_b[:] = (0.3, -0.2, 1.1)
+        f.a_n[:] = (0.5, 0.1, -0.2)
+        f._propagate(0.005, np.array([0.4, -0.3, 9.7]))
+        out[k] = (f._Phi.copy(), f.P.copy())
+    np.testing.assert_allclose(out["numba"][0], out["python"][0], rtol=1e-12, atol=1e-15)
+    np.testing.assert_allclose(out["numba"][1], out["python"][1], rtol=1e-9, atol=1e-15)

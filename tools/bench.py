@@ -43,7 +43,7 @@ from sinsd.sim.sensor_errors import Adis16470Errors, MagneticEnvironment
 from sinsd.sim.trajectory import make_trajectory, render_truth
 
 ROOT = Path(__file__).resolve().parents[1]
-_KERNEL_NAMES = {"numba": "numba strapdown", "python": "Python floats"}
+_KERNEL_NAMES = {"numba": "numba kernels", "python": "Python and numpy"}
 sys.path.insert(0, str(ROOT / "tests"))
 
 
@@ -226,7 +226,7 @@ def main(argv: list[str] | None = None) -> int:
     kernels = ("numba", "python") if nav_kernels.compiled()[0] is not None else ("python",)
     if len(kernels) == 1:
         why = nav_kernels.compiled()[1]
-        print(f"bench: the compiled strapdown skipped: {why}", file=sys.stderr)
+        print(f"bench: the compiled kernels skipped: {why}", file=sys.stderr)
     rows = []
     allocs = {}
     for kernel in kernels:

@@ -33,8 +33,9 @@ state and a reset of δx:
 Every innovation gets a χ² test at ``gate_probability``; a failed one is not thrown
 away but down-weighted (R scaled until it passes), so no sensor is shut out for
 long while it still carries information. Nothing is allocated per step. The
-per-sample integration runs in Python floats or, where numba is installed, compiled
-(``nav.kernels``: the same numbers to rounding; ``kernel``).
+per-sample integration, the propagation and the updates run in Python floats and
+numpy or, where numba is installed, compiled (``nav.kernels``: the same numbers to
+rounding; ``kernel``).
 """
 
 from __future__ import annotations
@@ -67,6 +68,17 @@ TH, VEL, POS, BG, BA = (slice(3 * i, 3 * i + 3) for i in range(5))
 N_ERR = 15
 _BA_ONLY = (BA,)
 _BG_ONLY = (BG,)
+
+
+def _consider_mask(consider: tuple[slice, ...]) -> np.ndarray:
+    """1.0 at the error states in ``consider``, for the compiled update."""
+    mask = np.zeros(N_ERR)
+    for a in consider:
+        mask[a] = 1.0
+    return mask
+
+
+_NO_MASK, _BA_MASK, _BG_MASK = (_consider_mask(c) for c in ((), _BA_ONLY, _BG_ONLY))
 
 
 def chi2_quantile(p: float, k: int) -> float:
@@ -128,9 +140,9 @@ class EskfParams:
     kernel: str = param(
         "auto",
         choices=("auto", "numba", "python"),
-        doc="the per-sample strapdown: compiled by numba (pip install 'sinsd[fast]'; "
-        "the same numbers to rounding), or Python floats; auto: numba where it is "
-        "installed and compiles",
+        doc="the per-sample strapdown, the covariance propagation and the Kalman updates: "
+        "compiled by numba (pip install 'sinsd[fast]'; the same numbers to rounding), or "
+        "Python floats and numpy; auto: numba where it is installed and compiles",
     )
     gyro_noise_floor_rad_s_rthz: float = param(
         1e-4,
@@ -456,11 +468,14 @@ class ErrorStateFilter:
         self._c = np.zeros(kernels.N_C)
         self._bind_state()
         self.q_nb[:] = quat.IDENTITY
-        self._kernel = None
+        self._kernel = self._update_kernel = self._propagate_kernel = None
         if p.kernel != "python":
-            self._kernel, why = kernels.compiled()
-            if self._kernel is None and p.kernel == "numba":
+            compiled, why = kernels.compiled()
+            if compiled is None and p.kernel == "numba":
                 raise ParamError(f"EskfParams.kernel = 'numba': {why}")
+            if compiled is not None:
+                self._kernel, self._update_kernel = compiled.strapdown, compiled.update
+                self._propagate_kernel = compiled.propagate
         self._kernel_stale = True
         """Whether the attributes the kernel's buffers mirror changed (a filter step)."""
         self._due = False
@@ -913,6 +928,16 @@ class ErrorStateFilter:
         return self.g * self.g * (tr_th - th_up) + (tr_ba - ba_up)
 
     def _propagate(self, dt_s: float, Cf: np.ndarray) -> None:
+        w2 = _dot(self.omega_b, self.omega_b)
+        a2 = _dot(self.a_n, self.a_n)
+        qg = (self._q_gyro + self._gyro_err2 * w2) * dt_s
+        qa = (self._q_acc + self._acc_err2 * a2) * dt_s
+        qbg, qba = self._q_bg * dt_s, self._q_ba * dt_s
+        if self._propagate_kernel is not None:
+            self._propagate_kernel(
+                self.P, self._Phi, self._tmp, self._C, Cf, dt_s, qg, qa, qbg, qba
+            )
+            return
         Phi, C = self._Phi, self._C
         k = self._k
         k[()] = -dt_s
@@ -927,11 +952,6 @@ class ErrorStateFilter:
         np.matmul(self._tmp, Phi.T, out=self.P)
         np.add(self.P, self.P.T, out=self._tmp)
         np.multiply(self._tmp, self._half, out=self.P)
-        w2 = _dot(self.omega_b, self.omega_b)
-        a2 = _dot(self.a_n, self.a_n)
-        qg = (self._q_gyro + self._gyro_err2 * w2) * dt_s
-        qa = (self._q_acc + self._acc_err2 * a2) * dt_s
-        qbg, qba = self._q_bg * dt_s, self._q_ba * dt_s
         P = self.P
         for i in range(3):
             P[i, i] += qg
@@ -951,6 +971,29 @@ class ErrorStateFilter:
         move them, and their own covariance is kept."""
         P = self.P
         self._excess_P_stale = True
+        if self._update_kernel is not None:
+            if not consider:
+                mask = _NO_MASK
+            elif consider is _BA_ONLY or consider is _BG_ONLY:
+                mask = _BA_MASK if consider is _BA_ONLY else _BG_MASK
+            else:
+                mask = _consider_mask(consider)
+            return self._update_kernel(
+                P,
+                u.H,
+                u.y,
+                u.R,
+                -1.0 if gate is None else gate,
+                mask,
+                u.PHt,
+                u.S,
+                u.Sinv,
+                u.K,
+                u.dx,
+                self._x,
+                self._Cf,
+                self._C,
+            )
         np.matmul(P, u.H.T, out=u.PHt)
         np.matmul(u.H, u.PHt, out=u.S)
         HPH = u.S

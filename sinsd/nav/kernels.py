@@ -1,11 +1,14 @@
-"""Per-sample kernels of the error-state filter, compiled with numba where it is installed.
+"""Kernels of the error-state filter, compiled with numba where it is installed.
 
 ``strapdown`` is :meth:`sinsd.nav.eskf.ErrorStateFilter.integrate` on flat float64
 buffers: the filter's nominal state and per-sample sums ``x`` (layout ``X_*``) and
-its coefficients ``c`` (``C_*``). Written in the subset of Python numba compiles, it
-runs as plain Python too (slowly: numpy scalars); the filter's own float code is the
-reference both are tested against. :func:`compiled` gives the numba version, or None
-when numba is absent (``pip install sinsd[fast]``) or will not compile here.
+its coefficients ``c`` (``C_*``). ``propagate`` is its covariance propagation and
+``update`` its Kalman update and injection (``_update`` and ``_inject``) on the same
+``x``. Written in the subset of Python numba
+compiles, they run as plain Python too (slowly: numpy scalars); the filter's own
+float and numpy code is the reference both are tested against. :func:`compiled`
+gives the numba versions, or None when numba is absent (``pip install sinsd[fast]``)
+or will not compile here.
 """
 
 from __future__ import annotations
@@ -13,7 +16,9 @@ from __future__ import annotations
 import math
 import os
 import threading
+import types
 from collections.abc import Callable
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -164,31 +169,241 @@ def strapdown(
     return x[X_N_SUM] >= c[C_SAMPLES_PER_STEP]
 
 
+def propagate(
+    P: np.ndarray,
+    Phi: np.ndarray,
+    tmp: np.ndarray,
+    C: np.ndarray,
+    Cf: np.ndarray,
+    dt_s: float,
+    q_gyro: float,
+    q_acc: float,
+    q_bg: float,
+    q_ba: float,
+) -> None:
+    """``ErrorStateFilter._propagate``: Φ = I + A dt into ``Phi`` (its constant entries
+    kept), P ← Φ P Φᵀ symmetrised, plus the diagonal process noise over ``dt_s`` (the
+    variances per axis: attitude, velocity, gyro and accelerometer bias)."""
+    n = P.shape[0]
+    cx, cy, cz = Cf[0], Cf[1], Cf[2]
+    for i in range(3):
+        for j in range(3):
+            Phi[i, 9 + j] = -dt_s * C[i, j]
+            Phi[3 + i, 12 + j] = -dt_s * C[i, j]
+        Phi[6 + i, 3 + i] = dt_s
+    # −[C f̂]× dt
+    Phi[3, 0], Phi[3, 1], Phi[3, 2] = 0.0, cz * dt_s, -cy * dt_s
+    Phi[4, 0], Phi[4, 1], Phi[4, 2] = -cz * dt_s, 0.0, cx * dt_s
+    Phi[5, 0], Phi[5, 1], Phi[5, 2] = cy * dt_s, -cx * dt_s, 0.0
+    for i in range(n):
+        for j in range(n):
+            acc = 0.0
+            for k in range(n):
+                acc += Phi[i, k] * P[k, j]
+            tmp[i, j] = acc
+    for i in range(n):
+        for j in range(i, n):
+            a = 0.0
+            b = 0.0
+            for k in range(n):
+                a += tmp[i, k] * Phi[j, k]
+                b += tmp[j, k] * Phi[i, k]
+            P[i, j] = P[j, i] = 0.5 * (a + b)
+    for i in range(3):
+        P[i, i] += q_gyro
+        P[3 + i, 3 + i] += q_acc
+        P[6 + i, 6 + i] += q_acc * dt_s * dt_s / 3.0
+        P[9 + i, 9 + i] += q_bg
+        P[12 + i, 12 + i] += q_ba
+
+
+def _inverse(S: np.ndarray, out: np.ndarray, m: int) -> None:
+    """The inverse of a symmetric positive-definite m×m ``S`` (m ≤ 3), by cofactors."""
+    if m == 1:
+        out[0, 0] = 1.0 / S[0, 0]
+        return
+    if m == 2:
+        k = 1.0 / (S[0, 0] * S[1, 1] - S[0, 1] * S[1, 0])
+        out[0, 0], out[1, 1] = S[1, 1] * k, S[0, 0] * k
+        out[0, 1], out[1, 0] = -S[0, 1] * k, -S[1, 0] * k
+        return
+    a, b, c = S[0, 0], S[0, 1], S[0, 2]
+    d, e, f = S[1, 0], S[1, 1], S[1, 2]
+    g, h, i = S[2, 0], S[2, 1], S[2, 2]
+    A, B, C = e * i - f * h, f * g - d * i, d * h - e * g
+    k = 1.0 / (a * A + b * B + c * C)
+    out[0, 0], out[1, 0], out[2, 0] = A * k, B * k, C * k
+    out[0, 1], out[1, 1], out[2, 1] = (c * h - b * i) * k, (a * i - c * g) * k, (b * g - a * h) * k
+    out[0, 2], out[1, 2], out[2, 2] = (b * f - c * e) * k, (c * d - a * f) * k, (a * e - b * d) * k
+
+
+def update(
+    P: np.ndarray,
+    H: np.ndarray,
+    y: np.ndarray,
+    R: np.ndarray,
+    gate: float,
+    consider: np.ndarray,
+    PHt: np.ndarray,
+    S: np.ndarray,
+    Sinv: np.ndarray,
+    K: np.ndarray,
+    dx: np.ndarray,
+    x: np.ndarray,
+    Cf: np.ndarray,
+    C: np.ndarray,
+) -> bool:
+    """Kalman update of the 15-state error with an m-dimensional (m ≤ 3) measurement
+    ``H``, ``y``, ``R``, injected into the nominal state ``x`` (``C`` its attitude's DCM,
+    ``Cf`` the interval's C f̂ the low-passed acceleration turns with). ``gate`` > 0: an
+    innovation beyond it (χ²) is down-weighted, R scaled until it passes, and False is
+    returned. ``consider`` (15, 1.0 or 0.0): consider states, not moved, their block of
+    P kept."""
+    n, m = P.shape[0], H.shape[0]
+    for i in range(n):
+        for j in range(m):
+            acc = 0.0
+            for k in range(n):
+                acc += P[i, k] * H[j, k]
+            PHt[i, j] = acc
+    for i in range(m):
+        for j in range(m):
+            acc = R[i, j]
+            for k in range(n):
+                acc += H[i, k] * PHt[k, j]
+            S[i, j] = acc
+    _inverse(S, Sinv, m)
+    full = True
+    if gate > 0.0:
+        d2 = 0.0
+        for i in range(m):
+            for j in range(m):
+                d2 += y[i] * Sinv[i, j] * y[j]
+        if d2 > gate:
+            full = False
+            lam = d2 / gate
+            for i in range(m):
+                for j in range(m):
+                    S[i, j] += (lam - 1.0) * R[i, j]
+                    R[i, j] *= lam
+            _inverse(S, Sinv, m)
+    for i in range(n):
+        d = 0.0
+        for j in range(m):
+            acc = 0.0
+            for k in range(m):
+                acc += PHt[i, k] * Sinv[k, j]
+            K[i, j] = acc
+            d += acc * y[j]
+        dx[i] = 0.0 if consider[i] != 0.0 else d
+    # P −= K (PHᵀ)ᵀ but in the consider block; symmetrised at the next propagation.
+    for i in range(n):
+        for j in range(n):
+            if consider[i] != 0.0 and consider[j] != 0.0:
+                continue
+            acc = 0.0
+            for k in range(m):
+                acc += K[i, k] * PHt[j, k]
+            P[i, j] -= acc
+    _inject(x, dx, Cf, C)
+    return full
+
+
+def _inject(x: np.ndarray, dx: np.ndarray, Cf: np.ndarray, C: np.ndarray) -> None:
+    """``ErrorStateFilter._inject``: δx into the nominal state, C from the new q."""
+    tx, ty, tz = dx[0], dx[1], dx[2]
+    dax, day, daz = dx[12], dx[13], dx[14]
+    cx, cy, cz = Cf[0], Cf[1], Cf[2]
+    j = X_A_LP
+    x[j] += (ty * cz - tz * cy) - (C[0, 0] * dax + C[0, 1] * day + C[0, 2] * daz)
+    x[j + 1] += (tz * cx - tx * cz) - (C[1, 0] * dax + C[1, 1] * day + C[1, 2] * daz)
+    x[j + 2] += (tx * cy - ty * cx) - (C[2, 0] * dax + C[2, 1] * day + C[2, 2] * daz)
+    # q ← exp(δθ) ⊗ q, renormalised.
+    a2 = tx * tx + ty * ty + tz * tz
+    if a2 < 1e-12:
+        k = 1.0 / math.sqrt(1.0 + 0.25 * a2)
+        e0, e1, e2, e3 = k, 0.5 * tx * k, 0.5 * ty * k, 0.5 * tz * k
+    else:
+        a = math.sqrt(a2)
+        h = math.sin(0.5 * a) / a
+        e0, e1, e2, e3 = math.cos(0.5 * a), h * tx, h * ty, h * tz
+    q0, q1, q2, q3 = x[X_Q], x[X_Q + 1], x[X_Q + 2], x[X_Q + 3]
+    n0 = e0 * q0 - e1 * q1 - e2 * q2 - e3 * q3
+    n1 = e0 * q1 + e1 * q0 + e2 * q3 - e3 * q2
+    n2 = e0 * q2 - e1 * q3 + e2 * q0 + e3 * q1
+    n3 = e0 * q3 + e1 * q2 - e2 * q1 + e3 * q0
+    k = 1.0 / math.sqrt(n0 * n0 + n1 * n1 + n2 * n2 + n3 * n3)
+    w, qx, qy, qz = n0 * k, n1 * k, n2 * k, n3 * k
+    x[X_Q], x[X_Q + 1], x[X_Q + 2], x[X_Q + 3] = w, qx, qy, qz
+    C[0, 0] = 1.0 - 2.0 * (qy * qy + qz * qz)
+    C[0, 1] = 2.0 * (qx * qy - w * qz)
+    C[0, 2] = 2.0 * (qx * qz + w * qy)
+    C[1, 0] = 2.0 * (qx * qy + w * qz)
+    C[1, 1] = 1.0 - 2.0 * (qx * qx + qz * qz)
+    C[1, 2] = 2.0 * (qy * qz - w * qx)
+    C[2, 0] = 2.0 * (qx * qz - w * qy)
+    C[2, 1] = 2.0 * (qy * qz + w * qx)
+    C[2, 2] = 1.0 - 2.0 * (qx * qx + qy * qy)
+    for i in range(3):
+        x[X_V + i] += dx[3 + i]
+        x[X_P + i] += dx[6 + i]
+        x[X_BG + i] += dx[9 + i]
+        x[X_BA + i] += dx[12 + i]
+
+
+@dataclass(frozen=True)
+class Compiled:
+    """The kernels as numba compiled them."""
+
+    strapdown: Callable[..., bool]
+    propagate: Callable[..., None]
+    update: Callable[..., bool]
+
+
 _lock = threading.Lock()
-_compiled: dict[str, tuple[Callable[..., bool] | None, str]] = {}
+_compiled: list[tuple[Compiled | None, str]] = []
 
 
-def compiled() -> tuple[Callable[..., bool] | None, str]:
-    """``strapdown`` compiled by numba (once per process, cached on disk where numba
-    may write: NUMBA_CACHE_DIR or beside this file) and "", or None and why not."""
+def compiled() -> tuple[Compiled | None, str]:
+    """The kernels compiled by numba (once per process, cached on disk where numba may
+    write: NUMBA_CACHE_DIR or beside this file) and "", or None and why not."""
     with _lock:
-        if "strapdown" not in _compiled:
-            _compiled["strapdown"] = _compile()
-        return _compiled["strapdown"]
+        if not _compiled:
+            _compiled.append(_compile())
+        return _compiled[0]
 
 
-def _compile() -> tuple[Callable[..., bool] | None, str]:
+def _rebound(func: Callable[..., object], names: dict[str, object]) -> Callable[..., object]:
+    """``func`` seeing ``names`` as its globals (the compiled helpers it calls)."""
+    return types.FunctionType(func.__code__, {**func.__globals__, **names}, func.__name__)
+
+
+def _compile() -> tuple[Compiled | None, str]:
     try:
         import numba  # (optional: pip install sinsd[fast])
     except ImportError:
         return None, "numba is not installed (pip install 'sinsd[fast]')"
-    sig = "b1(f8[::1], f8[::1], f8, f8, f8, f8, f8, f8, f8)"
     # Caching needs a writable place; a read-only install without NUMBA_CACHE_DIR
-    # compiles at every start instead (about a second).
+    # compiles at every start instead (a few seconds).
     cache = bool(os.environ.get("NUMBA_CACHE_DIR")) or os.access(
         os.path.dirname(os.path.abspath(__file__)), os.W_OK
     )
+    v, m = "f8[::1]", "f8[:, ::1]"
     try:
-        return numba.njit(sig, cache=cache, nogil=True)(strapdown), ""
+        jit = numba.njit(cache=cache, nogil=True)
+        inverse, inject = jit(_inverse), jit(_inject)
+        helpers = {"_inverse": inverse, "_inject": inject}
+        return Compiled(
+            strapdown=numba.njit(f"b1({v}, {v}, f8, f8, f8, f8, f8, f8, f8)", cache=cache)(
+                strapdown
+            ),
+            propagate=numba.njit(f"void({m}, {m}, {m}, {m}, {v}, f8, f8, f8, f8, f8)", cache=cache)(
+                propagate
+            ),
+            update=numba.njit(
+                f"b1({m}, {m}, {v}, {m}, f8, {v}, {m}, {m}, {m}, {m}, {v}, {v}, {v}, {m})",
+                cache=cache,
+            )(_rebound(update, helpers)),
+        ), ""
     except Exception as e:  # a numba that cannot compile here: the float path
-        return None, f"numba {numba.__version__} could not compile the kernel: {e}"
+        return None, f"numba {numba.__version__} could not compile the kernels: {e}"
