@@ -286,8 +286,12 @@ class Soak:
                         target=self._take_poses, args=(sub, poses, stop), daemon=True
                     )
                     taker.start()
-                    deadline = t_start + args.duration
+                    # The duration counts from the first pose: the daemon's start (imports,
+                    # a compiled kernel loaded, the alignment) is not the soak's to spend.
+                    deadline, anchored = t_start + args.duration, False
                     while time.monotonic() < deadline and proc.poll() is None:
+                        if not anchored and poses.n:
+                            deadline, anchored = time.monotonic() + args.duration, True
                         raw = self._query_status(query, prefix, connect)
                         if raw is None:
                             self.status_misses += 1
