@@ -5,6 +5,7 @@ magnetometer at a tenth of the IMU rate) straight into ``Navigator``, so the
 number is the navigation core alone, without drivers or transport.
 
     python tools/bench_navigator.py [--rate-hz 2000] [--duration-s 60] [--update-period-s 0.005]
+                                    [--kernel auto|numba|python]
 
 The daemon needs the step well under 1/rate; on a Raspberry-class board expect
 a few times the cost measured on a desktop core.
@@ -40,6 +41,11 @@ def main(argv: list[str] | None = None) -> int:
         type=float,
         help="[eskf] update_period_s (default: the configuration's)",
     )
+    ap.add_argument(
+        "--kernel",
+        choices=("auto", "numba", "python"),
+        help="[eskf] kernel (default: the configuration's)",
+    )
     args = ap.parse_args(argv)
 
     traj = make_trajectory("handheld", args.duration_s, seed=0)
@@ -60,6 +66,10 @@ def main(argv: list[str] | None = None) -> int:
     if args.update_period_s is not None:
         eskf = dataclasses.replace(params.eskf, update_period_s=args.update_period_s)
         params = dataclasses.replace(params, eskf=eskf)
+    if args.kernel is not None:
+        params = dataclasses.replace(
+            params, eskf=dataclasses.replace(params.eskf, kernel=args.kernel)
+        )
     nav = Navigator(params)
     pipeline = Pipeline(nav, imu_period_s=1.0 / args.rate_hz)
     k = 0
