@@ -126,6 +126,7 @@ def bench(
     duration_s: float,
     warmup_s: float,
     sampler: str = "process",
+    kernel: str = "auto",
 ) -> dict:
     port = _free_port()
     endpoint = f"tcp/127.0.0.1:{port}"
@@ -137,6 +138,7 @@ def bench(
             f'[zenoh]\nlisten = ["{endpoint}"]\nprefix = "{prefix}"\n'
             f'[daemon]\nstate_directory = "{tmp}/state"\npublish_rate_hz = 0.0\n'
             f'sampler = "{sampler}"\n'
+            f'[eskf]\nkernel = "{kernel}"\n'
             f"[hardware]\nimu_rate_hz = {imu_rate}\nmag_rate_hz = {mag_rate}\n"
         )
         cmd = [sys.executable, "-m", "sinsd", "run", "--sim", "static", "--config", str(cfg)]
@@ -287,6 +289,12 @@ def main() -> int:
         action="store_true",
         help="the sampling process by itself (no navigator, no Zenoh): its misses",
     )
+    ap.add_argument(
+        "--kernel",
+        choices=("auto", "numba", "python"),
+        default="auto",
+        help="[eskf] kernel: the filter compiled by numba or in Python (default: %(default)s)",
+    )
     ap.add_argument("--json", action="store_true", help="print the results as JSON")
     args = ap.parse_args()
     if args.sampler_alone:
@@ -302,7 +310,8 @@ def main() -> int:
             )
         return 0
     results = [
-        bench(r, args.mag_rate, args.duration, args.warmup, args.sampler) for r in args.imu_rate
+        bench(r, args.mag_rate, args.duration, args.warmup, args.sampler, args.kernel)
+        for r in args.imu_rate
     ]
     if args.json:
         print(json.dumps(results, indent=2))
