@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import copy
 import dataclasses
+import importlib.util
 import math
 
 import numpy as np
@@ -732,7 +733,10 @@ def _reference_strapdown(f: ErrorStateFilter, dt: float, w_m: np.ndarray, f_m: n
 
 
 def _kernel_or_skip(kernel: str) -> str:
+    """Skipped without numba; where numba is installed, kernels that do not compile fail."""
     if kernel == "numba" and kernels.compiled()[0] is None:
+        if importlib.util.find_spec("numba") is not None:
+            pytest.fail(kernels.compiled()[1])
         pytest.skip(kernels.compiled()[1])
     return kernel
 

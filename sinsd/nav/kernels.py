@@ -60,6 +60,31 @@ C_SAMPLES_PER_STEP = 15
 N_C = 16
 
 
+def _turn(x: np.ndarray, rx: float, ry: float, rz: float, body: bool) -> None:
+    """The attitude q in ``x`` turned by the rotation vector r (rad), renormalised:
+    q ⊗ exp(r) with ``body`` (r in body axes), exp(r) ⊗ q without (nav axes)
+    (quat.exp_scalar and quat.mul_normalized_scalar)."""
+    a2 = rx * rx + ry * ry + rz * rz
+    if a2 < 1e-12:
+        k = 1.0 / math.sqrt(1.0 + 0.25 * a2)
+        e0, e1, e2, e3 = k, 0.5 * rx * k, 0.5 * ry * k, 0.5 * rz * k
+    else:
+        a = math.sqrt(a2)
+        h = math.sin(0.5 * a) / a
+        e0, e1, e2, e3 = math.cos(0.5 * a), h * rx, h * ry, h * rz
+    q0, q1, q2, q3 = x[X_Q], x[X_Q + 1], x[X_Q + 2], x[X_Q + 3]
+    if body:
+        a0, a1, a2_, a3, b0, b1, b2, b3 = q0, q1, q2, q3, e0, e1, e2, e3
+    else:
+        a0, a1, a2_, a3, b0, b1, b2, b3 = e0, e1, e2, e3, q0, q1, q2, q3
+    n0 = a0 * b0 - a1 * b1 - a2_ * b2 - a3 * b3
+    n1 = a0 * b1 + a1 * b0 + a2_ * b3 - a3 * b2
+    n2 = a0 * b2 - a1 * b3 + a2_ * b0 + a3 * b1
+    n3 = a0 * b3 + a1 * b2 - a2_ * b1 + a3 * b0
+    k = 1.0 / math.sqrt(n0 * n0 + n1 * n1 + n2 * n2 + n3 * n3)
+    x[X_Q], x[X_Q + 1], x[X_Q + 2], x[X_Q + 3] = n0 * k, n1 * k, n2 * k, n3 * k
+
+
 def strapdown(
     x: np.ndarray,
     c: np.ndarray,
@@ -85,24 +110,9 @@ def strapdown(
         )
     x[X_F_M_LAST], x[X_F_M_LAST + 1], x[X_F_M_LAST + 2] = fx, fy, fz
     fx, fy, fz = fx - x[X_BA], fy - x[X_BA + 1], fz - x[X_BA + 2]
-    # q ← q ⊗ exp(ω dt), renormalised (quat.exp_scalar, quat.mul_normalized_scalar).
-    rx, ry, rz = ox * dt_s, oy * dt_s, oz * dt_s
-    a2 = rx * rx + ry * ry + rz * rz
-    if a2 < 1e-12:
-        k = 1.0 / math.sqrt(1.0 + 0.25 * a2)
-        e0, e1, e2, e3 = k, 0.5 * rx * k, 0.5 * ry * k, 0.5 * rz * k
-    else:
-        a = math.sqrt(a2)
-        h = math.sin(0.5 * a) / a
-        e0, e1, e2, e3 = math.cos(0.5 * a), h * rx, h * ry, h * rz
-    p0, p1, p2, p3 = x[X_Q], x[X_Q + 1], x[X_Q + 2], x[X_Q + 3]
-    n0 = p0 * e0 - p1 * e1 - p2 * e2 - p3 * e3
-    n1 = p0 * e1 + p1 * e0 + p2 * e3 - p3 * e2
-    n2 = p0 * e2 - p1 * e3 + p2 * e0 + p3 * e1
-    n3 = p0 * e3 + p1 * e2 - p2 * e1 + p3 * e0
-    k = 1.0 / math.sqrt(n0 * n0 + n1 * n1 + n2 * n2 + n3 * n3)
-    w, qa, qb, qc = n0 * k, n1 * k, n2 * k, n3 * k
-    x[X_Q], x[X_Q + 1], x[X_Q + 2], x[X_Q + 3] = w, qa, qb, qc
+    # q ← q ⊗ exp(ω dt), renormalised.
+    _turn(x, ox * dt_s, oy * dt_s, oz * dt_s, True)
+    w, qa, qb, qc = x[X_Q], x[X_Q + 1], x[X_Q + 2], x[X_Q + 3]
     # C(q) f̂ (quat.rotate_scalar).
     cx = (
         (1.0 - 2.0 * (qb * qb + qc * qc)) * fx
@@ -195,12 +205,7 @@ def propagate(
     Phi[3, 0], Phi[3, 1], Phi[3, 2] = 0.0, cz * dt_s, -cy * dt_s
     Phi[4, 0], Phi[4, 1], Phi[4, 2] = -cz * dt_s, 0.0, cx * dt_s
     Phi[5, 0], Phi[5, 1], Phi[5, 2] = cy * dt_s, -cx * dt_s, 0.0
-    for i in range(n):
-        for j in range(n):
-            acc = 0.0
-            for k in range(n):
-                acc += Phi[i, k] * P[k, j]
-            tmp[i, j] = acc
+    _mul_t(Phi, P, tmp)  # Φ P (P symmetric)
     for i in range(n):
         for j in range(i, n):
             a = 0.0
@@ -215,6 +220,16 @@ def propagate(
         P[6 + i, 6 + i] += q_acc * dt_s * dt_s / 3.0
         P[9 + i, 9 + i] += q_bg
         P[12 + i, 12 + i] += q_ba
+
+
+def _mul_t(A: np.ndarray, B: np.ndarray, out: np.ndarray) -> None:
+    """out = A Bᵀ."""
+    for i in range(A.shape[0]):
+        for j in range(B.shape[0]):
+            acc = 0.0
+            for k in range(A.shape[1]):
+                acc += A[i, k] * B[j, k]
+            out[i, j] = acc
 
 
 def _inverse(S: np.ndarray, out: np.ndarray, m: int) -> None:
@@ -260,12 +275,7 @@ def update(
     returned. ``consider`` (15, 1.0 or 0.0): consider states, not moved, their block of
     P kept."""
     n, m = P.shape[0], H.shape[0]
-    for i in range(n):
-        for j in range(m):
-            acc = 0.0
-            for k in range(n):
-                acc += P[i, k] * H[j, k]
-            PHt[i, j] = acc
+    _mul_t(P, H, PHt)
     for i in range(m):
         for j in range(m):
             acc = R[i, j]
@@ -319,22 +329,8 @@ def _inject(x: np.ndarray, dx: np.ndarray, Cf: np.ndarray, C: np.ndarray) -> Non
     x[j + 1] += (tz * cx - tx * cz) - (C[1, 0] * dax + C[1, 1] * day + C[1, 2] * daz)
     x[j + 2] += (tx * cy - ty * cx) - (C[2, 0] * dax + C[2, 1] * day + C[2, 2] * daz)
     # q ← exp(δθ) ⊗ q, renormalised.
-    a2 = tx * tx + ty * ty + tz * tz
-    if a2 < 1e-12:
-        k = 1.0 / math.sqrt(1.0 + 0.25 * a2)
-        e0, e1, e2, e3 = k, 0.5 * tx * k, 0.5 * ty * k, 0.5 * tz * k
-    else:
-        a = math.sqrt(a2)
-        h = math.sin(0.5 * a) / a
-        e0, e1, e2, e3 = math.cos(0.5 * a), h * tx, h * ty, h * tz
-    q0, q1, q2, q3 = x[X_Q], x[X_Q + 1], x[X_Q + 2], x[X_Q + 3]
-    n0 = e0 * q0 - e1 * q1 - e2 * q2 - e3 * q3
-    n1 = e0 * q1 + e1 * q0 + e2 * q3 - e3 * q2
-    n2 = e0 * q2 - e1 * q3 + e2 * q0 + e3 * q1
-    n3 = e0 * q3 + e1 * q2 - e2 * q1 + e3 * q0
-    k = 1.0 / math.sqrt(n0 * n0 + n1 * n1 + n2 * n2 + n3 * n3)
-    w, qx, qy, qz = n0 * k, n1 * k, n2 * k, n3 * k
-    x[X_Q], x[X_Q + 1], x[X_Q + 2], x[X_Q + 3] = w, qx, qy, qz
+    _turn(x, tx, ty, tz, False)
+    w, qx, qy, qz = x[X_Q], x[X_Q + 1], x[X_Q + 2], x[X_Q + 3]
     C[0, 0] = 1.0 - 2.0 * (qy * qy + qz * qz)
     C[0, 1] = 2.0 * (qx * qy - w * qz)
     C[0, 2] = 2.0 * (qx * qz + w * qy)
@@ -390,15 +386,17 @@ def _compile() -> tuple[Compiled | None, str]:
     )
     v, m = "f8[::1]", "f8[:, ::1]"
     try:
+        # Helpers first; each kernel sees the compiled ones as its globals.
         jit = numba.njit(cache=cache, nogil=True)
-        inverse, inject = jit(_inverse), jit(_inject)
-        helpers = {"_inverse": inverse, "_inject": inject}
+        turn, mul_t = jit(_turn), jit(_mul_t)
+        inverse, inject = jit(_inverse), jit(_rebound(_inject, {"_turn": turn}))
+        helpers = {"_inverse": inverse, "_inject": inject, "_turn": turn, "_mul_t": mul_t}
         return Compiled(
             strapdown=numba.njit(f"b1({v}, {v}, f8, f8, f8, f8, f8, f8, f8)", cache=cache)(
-                strapdown
+                _rebound(strapdown, helpers)
             ),
             propagate=numba.njit(f"void({m}, {m}, {m}, {m}, {v}, f8, f8, f8, f8, f8)", cache=cache)(
-                propagate
+                _rebound(propagate, helpers)
             ),
             update=numba.njit(
                 f"b1({m}, {m}, {v}, {m}, f8, {v}, {m}, {m}, {m}, {m}, {v}, {v}, {v}, {m})",
