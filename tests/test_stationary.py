@@ -215,3 +215,46 @@ def test_stabilised_swing_is_the_turn_over_the_window():
     assert det.still and not det.at_rest
     window_s = det.params.window_s
     assert det.swing_rad == pytest.approx(math.radians(20.0) * window_s, rel=0.05)
+
+
+@pytest.mark.parametrize("stabilised", [False, True])
+def test_the_compiled_detector_is_the_python_one(stabilised):
+    """The same samples through the detector in Python and through kernels.detect: a rest,
+    a rocking, a push, a reset and a new gyro bias on the way; every verdict, statistic
+    and the rest's mean specific force the same at every sample (to rounding)."""
+    import importlib.util
+
+    from sinsd.nav import kernels
+
+    compiled, why = kernels.compiled()
+    if compiled is None:
+        if importlib.util.find_spec("numba") is not None:
+            pytest.fail(why)
+        pytest.skip(why)
+    w1, f1 = quiet(300, seed=3)
+    w2, f2 = _turning(300, 0.1)
+    w3, f3 = quiet(300, seed=4)
+    f3[100:, 0] += 0.3 * np.minimum(np.arange(200) / 50.0, 1.0)
+    omega, f = np.vstack([w1, w2, w3, w1]), np.vstack([f1, f2, f3, f1])
+    dets = [detector(stabilised=stabilised), detector(stabilised=stabilised)]
+    dets[1].use_compiled(compiled.detect)
+    rows = [[], []]
+    for k in range(len(omega)):
+        if k == 700:
+            for det in dets:
+                det.reset()
+        if k == 950:
+            for det in dets:
+                det.set_gyro_bias((0.001, -0.002, 0.0005))
+        for det, out in zip(dets, rows, strict=True):
+            at = det.update(k * DT_NS, omega[k], f[k])
+            mean = [math.nan] * 3
+            det.rest_mean_f_b(mean)
+            out.append(
+                (at, det.still, det.gyro_ms_rad2_s2, det.acc_var_m2_s4, det.acc_norm_dev_m_s2,
+                 det.acc_shift_m_s2, det.swing_rad, *mean)
+            )  # fmt: skip
+    a, b = np.array(rows[0], dtype=float), np.array(rows[1], dtype=float)
+    assert a[:, 0].any() and not a[:, 0].all()  # rests and motion both
+    np.testing.assert_array_equal(b[:, :2], a[:, :2])
+    np.testing.assert_allclose(b[:, 2:], a[:, 2:], rtol=1e-9, atol=1e-12)

@@ -4,7 +4,8 @@
 buffers: the filter's nominal state and per-sample sums ``x`` (layout ``X_*``) and
 its coefficients ``c`` (``C_*``). ``propagate`` is its covariance propagation and
 ``update`` its Kalman update and injection (``_update`` and ``_inject``) on the same
-``x``. Written in the subset of Python numba
+``x``; ``detect`` is the stationary detector's update
+(``nav.stationary``) on its state in arrays. Written in the subset of Python numba
 compiles, they run as plain Python too (slowly: numpy scalars); the filter's own
 float and numpy code is the reference both are tested against. :func:`compiled`
 gives the numba versions, or None when numba is absent (``pip install sinsd[fast]``)
@@ -14,7 +15,6 @@ or will not compile here.
 from __future__ import annotations
 
 import math
-import os
 import threading
 import types
 from collections.abc import Callable
@@ -205,7 +205,7 @@ def propagate(
     Phi[3, 0], Phi[3, 1], Phi[3, 2] = 0.0, cz * dt_s, -cy * dt_s
     Phi[4, 0], Phi[4, 1], Phi[4, 2] = -cz * dt_s, 0.0, cx * dt_s
     Phi[5, 0], Phi[5, 1], Phi[5, 2] = cy * dt_s, -cx * dt_s, 0.0
-    _mul_t(Phi, P, tmp)  # Φ P (P symmetric)
+    _mul_t(Phi, P, tmp)  # Φ P (P is symmetric, to the rounding the updates leave)
     for i in range(n):
         for j in range(i, n):
             a = 0.0
@@ -347,6 +347,202 @@ def _inject(x: np.ndarray, dx: np.ndarray, Cf: np.ndarray, C: np.ndarray) -> Non
         x[X_BA + i] += dx[12 + i]
 
 
+# Stationary detector (nav.stationary): float state d, integer state iv.
+D_SUMS = 0  # the ring's sums (8)
+D_BIAS = 8  # gyro bias the rotation statistic is taken about (3)
+D_F_REF = 11  # f_ref (3)
+D_REST_SUM = 14  # sum of f − f_ref over the current rest (3)
+D_Q = 17  # stabilised: the gyro's rotation since the start (4)
+D_G_REF = 21
+D_GYRO_TOL = 22
+D_GYRO_REST_TOL = 23
+D_ACC_TOL = 24
+D_ACC_REST_TOL = 25
+D_ACC_REST_STD = 26
+D_GYRO_MS = 27  # outputs from here: the statistics and the verdict
+D_ACC_VAR = 28
+D_NORM_DEV = 29
+D_SHIFT = 30
+D_SWING = 31
+D_STILL = 32
+D_AT_REST = 33
+D_ENTER = 34  # parameters
+D_EXIT = 35
+D_ACC_FLOOR = 36
+N_D = 37
+I_HEAD = 0
+I_N = 1
+I_SINCE_RECOMPUTE = 2
+I_REST_N = 3
+I_T_LAST = 4
+I_WINDOW_NS = 5
+I_FULL_NS = 6
+I_STABILISED = 7
+N_I = 8
+
+
+def detect(
+    d: np.ndarray,
+    iv: np.ndarray,
+    ring: np.ndarray,
+    means: np.ndarray,
+    ts: np.ndarray,
+    qs: np.ndarray,
+    t_ns: int,
+    wx: float,
+    wy: float,
+    wz: float,
+    fx: float,
+    fy: float,
+    fz: float,
+) -> bool:
+    """``StationaryDetector.update`` on its state in arrays (``D_*``, ``I_*``; the ring
+    of fields, window means, stamps and stabilised rotations per slot); True at rest."""
+    cap = ring.shape[0]
+    if iv[I_STABILISED] != 0:
+        if iv[I_T_LAST] >= 0:
+            dt = (t_ns - iv[I_T_LAST]) * 1e-9
+            x = 0.5 * (wx - d[D_BIAS]) * dt
+            y = 0.5 * (wy - d[D_BIAS + 1]) * dt
+            z = 0.5 * (wz - d[D_BIAS + 2]) * dt
+            q0, q1, q2, q3 = d[D_Q], d[D_Q + 1], d[D_Q + 2], d[D_Q + 3]
+            n0 = q0 - q1 * x - q2 * y - q3 * z
+            n1 = q1 + q0 * x + q2 * z - q3 * y
+            n2 = q2 + q0 * y + q3 * x - q1 * z
+            n3 = q3 + q0 * z + q1 * y - q2 * x
+            k = 1.0 / math.sqrt(n0 * n0 + n1 * n1 + n2 * n2 + n3 * n3)
+            d[D_Q], d[D_Q + 1], d[D_Q + 2], d[D_Q + 3] = n0 * k, n1 * k, n2 * k, n3 * k
+        iv[I_T_LAST] = t_ns
+        q0, q1, q2, q3 = d[D_Q], d[D_Q + 1], d[D_Q + 2], d[D_Q + 3]
+        cx, cy, cz = q2 * fz - q3 * fy, q3 * fx - q1 * fz, q1 * fy - q2 * fx
+        ex, ey, ez = q2 * cz - q3 * cy, q3 * cx - q1 * cz, q1 * cy - q2 * cx
+        fx, fy, fz = fx + 2.0 * (q0 * cx + ex), fy + 2.0 * (q0 * cy + ey), fz + 2.0 * (q0 * cz + ez)
+    n = iv[I_N]
+    if n == 0:
+        d[D_F_REF], d[D_F_REF + 1], d[D_F_REF + 2] = fx, fy, fz
+        iv[I_REST_N] = 0
+        d[D_REST_SUM] = d[D_REST_SUM + 1] = d[D_REST_SUM + 2] = 0.0
+    dx, dy, dz = fx - d[D_F_REF], fy - d[D_F_REF + 1], fz - d[D_F_REF + 2]
+    head = iv[I_HEAD]
+    while n > 0:
+        tail = (head - n) % cap
+        if n < cap and t_ns - ts[tail] <= iv[I_WINDOW_NS]:
+            break
+        for j in range(8):
+            d[D_SUMS + j] -= ring[tail, j]
+        n -= 1
+    w2 = wx * wx + wy * wy + wz * wz
+    d2 = dx * dx + dy * dy + dz * dz
+    ring[head, 0], ring[head, 1], ring[head, 2], ring[head, 3] = wx, wy, wz, w2
+    ring[head, 4], ring[head, 5], ring[head, 6], ring[head, 7] = dx, dy, dz, d2
+    for j in range(8):
+        d[D_SUMS + j] += ring[head, j]
+    ts[head] = t_ns
+    slot = head
+    for j in range(4):
+        qs[slot, j] = d[D_Q + j]
+    iv[I_HEAD] = (head + 1) % cap
+    n += 1
+    iv[I_N] = n
+    iv[I_SINCE_RECOMPUTE] += 1
+    if iv[I_SINCE_RECOMPUTE] >= cap:
+        for j in range(8):
+            d[D_SUMS + j] = 0.0
+        for k in range(n):
+            r = (iv[I_HEAD] - 1 - k) % cap
+            for j in range(8):
+                d[D_SUMS + j] += ring[r, j]
+        iv[I_SINCE_RECOMPUTE] = 0
+    # The statistics and the verdict (StationaryDetector._evaluate).
+    inv = 1.0 / n
+    bx, by, bz = d[D_BIAS], d[D_BIAS + 1], d[D_BIAS + 2]
+    gyro_ms = (
+        d[D_SUMS + 3] * inv
+        - 2.0 * (bx * d[D_SUMS] + by * d[D_SUMS + 1] + bz * d[D_SUMS + 2]) * inv
+        + bx * bx
+        + by * by
+        + bz * bz
+    )
+    gyro_ms = max(0.0, gyro_ms)
+    d[D_GYRO_MS] = gyro_ms
+    mx, my, mz = d[D_SUMS + 4] * inv, d[D_SUMS + 5] * inv, d[D_SUMS + 6] * inv
+    acc_var = max(0.0, d[D_SUMS + 7] * inv - (mx * mx + my * my + mz * mz))
+    d[D_ACC_VAR] = acc_var
+    if d[D_G_REF] > 0.0:
+        gx, gy, gz = d[D_F_REF] + mx, d[D_F_REF + 1] + my, d[D_F_REF + 2] + mz
+        norm_dev = abs(math.sqrt(gx * gx + gy * gy + gz * gz) - d[D_G_REF])
+    else:
+        norm_dev = 0.0
+    d[D_NORM_DEV] = norm_dev
+    oldest = (iv[I_HEAD] - n) % cap
+    full = n >= 2 and t_ns - ts[oldest] >= iv[I_FULL_NS]
+    means[slot, 0], means[slot, 1], means[slot, 2] = mx, my, mz
+    at_rest, still = d[D_AT_REST] != 0.0, d[D_STILL] != 0.0
+    gt = d[D_GYRO_TOL] if at_rest else d[D_GYRO_REST_TOL]
+    at = d[D_ACC_TOL] if still else d[D_ACC_REST_TOL]
+    gyro_quiet = gyro_ms <= gt * gt
+    quiet = full and acc_var <= at * at and norm_dev <= at
+    if iv[I_STABILISED] == 0:
+        quiet = quiet and gyro_quiet
+    # StationaryDetector._evaluate_still
+    swing = -1.0
+    if not quiet:
+        still = False
+        d[D_SHIFT] = 0.0
+        swing = 0.0
+        iv[I_REST_N] = 0
+        d[D_REST_SUM] = d[D_REST_SUM + 1] = d[D_REST_SUM + 2] = 0.0
+    else:
+        se = 3.0 * d[D_ACC_REST_STD] * math.sqrt(inv)
+        if iv[I_REST_N] == 0:
+            ex, ey, ez = mx - means[oldest, 0], my - means[oldest, 1], mz - means[oldest, 2]
+            shift = math.sqrt(ex * ex + ey * ey + ez * ez)
+            d[D_SHIFT] = shift
+            if shift <= max(d[D_ACC_FLOOR], d[D_ENTER] * se):
+                d[D_REST_SUM], d[D_REST_SUM + 1], d[D_REST_SUM + 2] = (
+                    d[D_SUMS + 4],
+                    d[D_SUMS + 5],
+                    d[D_SUMS + 6],
+                )
+                iv[I_REST_N] = n
+                still = True
+                swing = 2.0
+            # (else: still and the swing stay as they were)
+        else:
+            k = 1.0 / iv[I_REST_N]
+            ex = mx - d[D_REST_SUM] * k
+            ey = my - d[D_REST_SUM + 1] * k
+            ez = mz - d[D_REST_SUM + 2] * k
+            shift = math.sqrt(ex * ex + ey * ey + ez * ez)
+            d[D_SHIFT] = shift
+            if shift > max(d[D_ACC_FLOOR], d[D_EXIT] * se):
+                still = False
+                swing = 0.0
+                iv[I_REST_N] = 0
+                d[D_REST_SUM] = d[D_REST_SUM + 1] = d[D_REST_SUM + 2] = 0.0
+            else:
+                d[D_REST_SUM] += dx
+                d[D_REST_SUM + 1] += dy
+                d[D_REST_SUM + 2] += dz
+                iv[I_REST_N] += 1
+                still = True
+                swing = 2.0
+    if swing == 2.0:
+        # The rotation over the window: 2 asin |vec(q₀⁻¹ q)|, q₀ its oldest sample's.
+        a0, a1, a2, a3 = qs[oldest, 0], qs[oldest, 1], qs[oldest, 2], qs[oldest, 3]
+        b0, b1, b2, b3 = d[D_Q], d[D_Q + 1], d[D_Q + 2], d[D_Q + 3]
+        x = a0 * b1 - a1 * b0 - a2 * b3 + a3 * b2
+        y = a0 * b2 + a1 * b3 - a2 * b0 - a3 * b1
+        z = a0 * b3 - a1 * b2 + a2 * b1 - a3 * b0
+        d[D_SWING] = 2.0 * math.asin(min(1.0, math.sqrt(x * x + y * y + z * z)))
+    elif swing == 0.0:
+        d[D_SWING] = 0.0
+    d[D_STILL] = 1.0 if still else 0.0
+    at_rest = still and gyro_quiet
+    d[D_AT_REST] = 1.0 if at_rest else 0.0
+    return at_rest
+
+
 @dataclass(frozen=True)
 class Compiled:
     """The kernels as numba compiled them."""
@@ -354,6 +550,7 @@ class Compiled:
     strapdown: Callable[..., bool]
     propagate: Callable[..., None]
     update: Callable[..., bool]
+    detect: Callable[..., bool]
 
 
 _lock = threading.Lock()
@@ -379,29 +576,42 @@ def _compile() -> tuple[Compiled | None, str]:
         import numba  # (optional: pip install sinsd[fast])
     except ImportError:
         return None, "numba is not installed (pip install 'sinsd[fast]')"
-    # Caching needs a writable place; a read-only install without NUMBA_CACHE_DIR
-    # compiles at every start instead (a few seconds).
-    cache = bool(os.environ.get("NUMBA_CACHE_DIR")) or os.access(
-        os.path.dirname(os.path.abspath(__file__)), os.W_OK
-    )
-    v, m = "f8[::1]", "f8[:, ::1]"
+    except Exception as e:  # llvmlite's library that will not load (OSError), and such
+        return None, f"numba does not load here: {e}"
     try:
-        # Helpers first; each kernel sees the compiled ones as its globals.
-        jit = numba.njit(cache=cache, nogil=True)
-        turn, mul_t = jit(_turn), jit(_mul_t)
-        inverse, inject = jit(_inverse), jit(_rebound(_inject, {"_turn": turn}))
-        helpers = {"_inverse": inverse, "_inject": inject, "_turn": turn, "_mul_t": mul_t}
-        return Compiled(
-            strapdown=numba.njit(f"b1({v}, {v}, f8, f8, f8, f8, f8, f8, f8)", cache=cache)(
-                _rebound(strapdown, helpers)
-            ),
-            propagate=numba.njit(f"void({m}, {m}, {m}, {m}, {v}, f8, f8, f8, f8, f8)", cache=cache)(
-                _rebound(propagate, helpers)
-            ),
-            update=numba.njit(
-                f"b1({m}, {m}, {v}, {m}, f8, {v}, {m}, {m}, {m}, {m}, {v}, {v}, {v}, {m})",
-                cache=cache,
-            )(_rebound(update, helpers)),
-        ), ""
-    except Exception as e:  # a numba that cannot compile here: the float path
+        return _jit(numba, cache=True), ""
+    except Exception as e:
+        if "no locator available" in str(e):
+            # Nowhere to cache (a read-only install, no NUMBA_CACHE_DIR, no writable
+            # home): compile at every start instead.
+            try:
+                return _jit(numba, cache=False), ""
+            except Exception as e2:  # a numba that cannot compile here: the float path
+                e = e2
         return None, f"numba {numba.__version__} could not compile the kernels: {e}"
+
+
+def _jit(numba: types.ModuleType, cache: bool) -> Compiled:
+    """The kernels compiled; the helpers first, each kernel seeing them as its globals.
+    Cached where numba may write (NUMBA_CACHE_DIR, beside this file, or the user's
+    cache directory)."""
+    v, m = "f8[::1]", "f8[:, ::1]"
+    jit = numba.njit(cache=cache)
+    turn, mul_t = jit(_turn), jit(_mul_t)
+    inverse, inject = jit(_inverse), jit(_rebound(_inject, {"_turn": turn}))
+    helpers = {"_inverse": inverse, "_inject": inject, "_turn": turn, "_mul_t": mul_t}
+    return Compiled(
+        strapdown=numba.njit(f"b1({v}, {v}, f8, f8, f8, f8, f8, f8, f8)", cache=cache)(
+            _rebound(strapdown, helpers)
+        ),
+        propagate=numba.njit(f"void({m}, {m}, {m}, {m}, {v}, f8, f8, f8, f8, f8)", cache=cache)(
+            _rebound(propagate, helpers)
+        ),
+        detect=numba.njit(
+            f"b1({v}, i8[::1], {m}, {m}, i8[::1], {m}, i8, f8, f8, f8, f8, f8, f8)", cache=cache
+        )(detect),
+        update=numba.njit(
+            f"b1({m}, {m}, {v}, {m}, f8, {v}, {m}, {m}, {m}, {m}, {v}, {v}, {v}, {m})",
+            cache=cache,
+        )(_rebound(update, helpers)),
+    )

@@ -208,7 +208,10 @@ class Navigator:
         self.solution = NavSolution(frame=params.frame)
         self.filter = ArticleEkf(params.ekf)
         self._eskf = params.filter == "eskf"
-        self.ins = ErrorStateFilter(params.eskf)
+        # (The article's filter has no use for compiled kernels: numba stays unloaded.)
+        self.ins = ErrorStateFilter(
+            params.eskf if self._eskf else dataclasses.replace(params.eskf, kernel="python")
+        )
         """The error-state filter (``filter = "eskf"``)."""
         self._ins_invalid = False
         self._C_bs_imu = tuple(float(c) for row in params.C_bs_imu for c in row)
@@ -256,6 +259,9 @@ class Navigator:
             )
         self.dr = DeadReckoning(dr_params)
         """Dead reckoning: velocity, position, rest detection, rules, drift."""
+        if self._eskf and self.ins.compiled is not None:
+            # The error-state filter's kernels are compiled: its rest detector too.
+            self.dr.rest.use_compiled(self.ins.compiled.detect)
         self.gating: SensorGating | None = None
         self.wahba: GaussNewtonWahba | None = None
         self.a_n0: np.ndarray | None = None

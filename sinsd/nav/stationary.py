@@ -34,15 +34,20 @@ A body moving perfectly smoothly at constant velocity looks exactly like one at
 rest to any inertial sensor; vibration is what gives it away. Per sample the
 cost is O(1), in plain floats (no array is allocated): sums are updated
 incrementally over a ring of fixed length and recomputed from it once per lap to
-bound rounding.
+bound rounding. ``use_compiled`` runs the same update as ``kernels.detect`` (numba) on
+the state kept in arrays; this float code is its reference.
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 
+import numpy as np
+
 from sinsd.conventions import DEG
+from sinsd.nav import kernels as k_
 from sinsd.params import ParamError, param, validate
 
 _FIELDS = 8
@@ -107,6 +112,7 @@ class StationaryDetector:
         "_full_ns",
         "_g_ref",
         "_head",
+        "_k",
         "_means",
         "_n",
         "_q",
@@ -164,7 +170,47 @@ class StationaryDetector:
         self._qs = [(1.0, 0.0, 0.0, 0.0)] * self._cap
         """Stabilised: that rotation after each sample, per ring slot."""
         self._t_last = -1
+        self._k: _Compiled | None = None
         self.reset()
+
+    def use_compiled(self, detect: Callable[..., bool]) -> None:
+        """From now on, run ``update`` as the compiled ``kernels.detect`` (the same
+        verdicts and statistics to rounding), starting from the state as it is."""
+        k = _Compiled(detect, self._cap, self.params)
+        d, iv = k.d, k.iv
+        d[k_.D_SUMS : k_.D_SUMS + 8] = self._sums
+        d[k_.D_BIAS : k_.D_BIAS + 3] = self.bias_rad_s
+        d[k_.D_F_REF : k_.D_F_REF + 3] = self._f_ref
+        d[k_.D_REST_SUM : k_.D_REST_SUM + 3] = self._rest_sum
+        d[k_.D_Q : k_.D_Q + 4] = self._q
+        iv[k_.I_HEAD], iv[k_.I_N], iv[k_.I_SINCE_RECOMPUTE] = (
+            self._head,
+            self._n,
+            self._since_recompute,
+        )
+        iv[k_.I_REST_N], iv[k_.I_T_LAST] = self._rest_n, self._t_last
+        k.ring[:] = self._ring
+        k.means[:] = self._means
+        k.ts[:] = self._t
+        k.qs[:] = self._qs
+        self._k = k
+        self._mirror()
+
+    def _mirror(self) -> None:
+        """The thresholds, the references and the verdict, into the compiled state."""
+        k = self._k
+        if k is None:
+            return
+        d = k.d
+        d[k_.D_BIAS : k_.D_BIAS + 3] = self.bias_rad_s
+        d[k_.D_G_REF] = self._g_ref
+        d[k_.D_GYRO_TOL], d[k_.D_GYRO_REST_TOL] = self.gyro_tol_rad_s, self.gyro_rest_tol_rad_s
+        d[k_.D_ACC_TOL], d[k_.D_ACC_REST_TOL] = self.acc_tol_m_s2, self.acc_rest_tol_m_s2
+        d[k_.D_ACC_REST_STD] = self._acc_rest_std_m_s2
+        d[k_.D_GYRO_MS], d[k_.D_ACC_VAR] = self.gyro_ms_rad2_s2, self.acc_var_m2_s4
+        d[k_.D_NORM_DEV], d[k_.D_SHIFT] = self.acc_norm_dev_m_s2, self.acc_shift_m_s2
+        d[k_.D_SWING] = self.swing_rad
+        d[k_.D_STILL], d[k_.D_AT_REST] = float(self.still), float(self.at_rest)
 
     def reset(self) -> None:
         """Empty the window (the next rest needs a full window again)."""
@@ -183,6 +229,14 @@ class StationaryDetector:
         self.acc_shift_m_s2 = 0.0
         self.swing_rad = 0.0
         """Stabilised: how far the body turned over the window while still, rad."""
+        k = self._k
+        if k is not None:
+            iv = k.iv
+            iv[k_.I_HEAD] = iv[k_.I_N] = iv[k_.I_SINCE_RECOMPUTE] = iv[k_.I_REST_N] = 0
+            iv[k_.I_T_LAST] = -1
+            k.d[k_.D_SUMS : k_.D_SUMS + 8] = 0.0
+            k.d[k_.D_REST_SUM : k_.D_REST_SUM + 3] = 0.0
+            self._mirror()
 
     def _end_rest(self) -> None:
         self._rest_n = 0
@@ -193,6 +247,7 @@ class StationaryDetector:
         """What rest looks like: the gyro bias (rad/s) and the magnitude of gravity (m/s²)."""
         self.set_gyro_bias(gyro_bias_rad_s)
         self._g_ref = float(g_m_s2)
+        self._mirror()
 
     def set_gyro_bias(self, gyro_bias_rad_s: object) -> None:
         """A better estimate of the gyro bias (rad/s): the rotation statistic and the
@@ -203,6 +258,9 @@ class StationaryDetector:
             float(gyro_bias_rad_s[1]),
             float(gyro_bias_rad_s[2]),
         )
+        if self._k is not None:
+            d = self._k.d
+            d[k_.D_BIAS], d[k_.D_BIAS + 1], d[k_.D_BIAS + 2] = b
 
     def set_noise(self, gyro_ms_rad2_s2: float, acc_var_m2_s4: float) -> None:
         """Scale the thresholds to the statistics measured at rest.
@@ -217,11 +275,26 @@ class StationaryDetector:
         self.gyro_rest_tol_rad_s = max(p.gyro_floor_rad_s, p.enter_factor * g)
         self.acc_tol_m_s2 = max(p.acc_floor_m_s2, p.exit_factor * a)
         self.acc_rest_tol_m_s2 = max(p.acc_floor_m_s2, p.enter_factor * a)
+        self._mirror()
 
     def update(self, t_ns: int, omega_b_rad_s: object, f_b_m_s2: object) -> bool:
         """Add one IMU sample (body axes, rad/s and m/s²); True while at rest."""
         wx, wy, wz = float(omega_b_rad_s[0]), float(omega_b_rad_s[1]), float(omega_b_rad_s[2])
         fx, fy, fz = float(f_b_m_s2[0]), float(f_b_m_s2[1]), float(f_b_m_s2[2])
+        k = self._k
+        if k is not None:
+            at = k.detect(k.d, k.iv, k.ring, k.means, k.ts, k.qs, t_ns, wx, wy, wz, fx, fy, fz)
+            (
+                self.gyro_ms_rad2_s2,
+                self.acc_var_m2_s4,
+                self.acc_norm_dev_m_s2,
+                self.acc_shift_m_s2,
+                self.swing_rad,
+                still,
+            ) = k.d[k_.D_GYRO_MS : k_.D_STILL + 1].tolist()
+            self.still = still != 0.0
+            self.at_rest = at
+            return at
         if self.params.stabilised:
             fx, fy, fz = self._stabilise(t_ns, wx, wy, wz, fx, fy, fz)
         ring, ts, cap = self._ring, self._t, self._cap
@@ -297,6 +370,13 @@ class StationaryDetector:
         in the start's frame); False if moving."""
         if not self.at_rest:
             return False
+        if self._k is not None:
+            d = self._k.d
+            rs = d[k_.D_REST_SUM : k_.D_REST_SUM + 3].tolist()
+            fr = d[k_.D_F_REF : k_.D_F_REF + 3].tolist()
+            k = 1.0 / int(self._k.iv[k_.I_REST_N])
+            out[0], out[1], out[2] = fr[0] + rs[0] * k, fr[1] + rs[1] * k, fr[2] + rs[2] * k
+            return True
         k, rs, fr = 1.0 / self._rest_n, self._rest_sum, self._f_ref
         out[0], out[1], out[2] = fr[0] + rs[0] * k, fr[1] + rs[1] * k, fr[2] + rs[2] * k
         return True
@@ -406,3 +486,23 @@ class StationaryDetector:
         y = a0 * b2 + a1 * b3 - a2 * b0 - a3 * b1
         z = a0 * b3 - a1 * b2 + a2 * b1 - a3 * b0
         self.swing_rad = 2.0 * math.asin(min(1.0, math.sqrt(x * x + y * y + z * z)))
+
+
+class _Compiled:
+    """The detector's state as ``kernels.detect`` takes it."""
+
+    __slots__ = ("d", "detect", "iv", "means", "qs", "ring", "ts")
+
+    def __init__(self, detect: Callable[..., bool], cap: int, params: StationaryParams) -> None:
+        self.detect = detect
+        self.d = np.zeros(k_.N_D)
+        self.iv = np.zeros(k_.N_I, dtype=np.int64)
+        self.ring = np.zeros((cap, _FIELDS))
+        self.means = np.zeros((cap, 3))
+        self.ts = np.zeros(cap, dtype=np.int64)
+        self.qs = np.zeros((cap, 4))
+        self.d[k_.D_ENTER], self.d[k_.D_EXIT] = params.enter_factor, params.exit_factor
+        self.d[k_.D_ACC_FLOOR] = params.acc_floor_m_s2
+        self.iv[k_.I_WINDOW_NS] = round(params.window_s * 1e9)
+        self.iv[k_.I_FULL_NS] = round(0.9 * params.window_s * 1e9)
+        self.iv[k_.I_STABILISED] = int(params.stabilised)
