@@ -60,10 +60,9 @@ def _filter(seed: int = 0, **params) -> ErrorStateFilter:
 
 
 def _clone(f: ErrorStateFilter) -> ErrorStateFilter:
-    """A deep copy; deepcopy turns the views of C into copies, so they are bound again."""
+    """A deep copy (the filter binds its views again itself)."""
     g = copy.deepcopy(f)
-    g._Ct = g._C.T
-    g._C_flat = g._C.reshape(-1)
+    assert np.shares_memory(g.q_nb, g._x) and np.shares_memory(g._Ct, g._C)
     return g
 
 
@@ -872,11 +871,29 @@ def test_the_compiled_strapdown_navigates_as_the_float_one():
     np.testing.assert_allclose(out["numba"][:, :-1], out["python"][:, :-1], rtol=1e-9, atol=1e-12)
 
 
-def test_a_kernel_asked_for_that_cannot_run_is_a_clear_error(monkeypatch):
+def test_a_kernel_asked_for_that_cannot_run_is_a_clear_error(monkeypatch, tmp_path):
+    """kernel = "numba" where numba cannot run is a configuration error naming the key and
+    why (the daemon exits 2 on it, not into a restart loop); auto falls back to floats."""
+    from sinsd import config
+
     monkeypatch.setattr(kernels, "compiled", lambda: (None, "numba is not installed"))
-    with pytest.raises(ParamError, match="kernel = 'numba': numba is not installed"):
-        ErrorStateFilter(EskfParams(kernel="numba"))
-    assert ErrorStateFilter(EskfParams(kernel="auto"))._kernel is None
+    with pytest.raises(ParamError, match="kernel: 'numba' cannot run here: numba is not"):
+        EskfParams(kernel="numba")
+    cfg = tmp_path / "sinsd.toml"
+    cfg.write_text('[eskf]\nkernel = "numba"\n', encoding="utf-8")
+    with pytest.raises(config.ConfigError, match=r"eskf\.kernel: 'numba' cannot run here"):
+        config.load(cfg)
+    f = ErrorStateFilter(EskfParams(kernel="auto"))
+    assert f._kernel is None and f.compiled is None
+
+
+def test_the_article_filter_leaves_the_kernels_alone(monkeypatch):
+    def never():
+        raise AssertionError("kernels asked for")
+
+    monkeypatch.setattr(kernels, "compiled", never)
+    nav = Navigator(NavigatorParams(filter="article"))
+    assert nav.ins.compiled is None
 
 
 @pytest.mark.parametrize("m", [1, 2, 3])

@@ -235,6 +235,8 @@ class Soak:
     notes: list[str] = field(default_factory=list)
     polls: list[Poll] = field(default_factory=list)
     rss: list[tuple[float, int, int]] = field(default_factory=list)
+    anchor_s: float = 0.0
+    """When the first pose came, s after the launch: where the soak's duration begins."""
     """(s since start, VmRSS kB, RssShmem kB) of the daemon."""
     status_misses: int = 0
     sub_gaps: int = 0
@@ -292,6 +294,7 @@ class Soak:
                     while time.monotonic() < deadline and proc.poll() is None:
                         if not anchored and poses.n:
                             deadline, anchored = time.monotonic() + args.duration, True
+                            self.anchor_s = time.monotonic() - t_start
                         raw = self._query_status(query, prefix, connect)
                         if raw is None:
                             self.status_misses += 1
@@ -440,10 +443,10 @@ class Soak:
         window long), less RssShmem: Zenoh's shared-memory pool, which is not the
         daemon's heap. Judged from MEMORY_MIN_S on: shorter windows tell a leak from a
         late one-off allocation no better than chance."""
-        d = self.args.duration
+        d, a = self.args.duration, self.anchor_s
         window = min(60.0, d / 5)
-        first = [(kb, shm) for t, kb, shm in self.rss if window <= t < 2 * window]
-        last = [(kb, shm) for t, kb, shm in self.rss if t >= d - window]
+        first = [(kb, shm) for t, kb, shm in self.rss if a + window <= t < a + 2 * window]
+        last = [(kb, shm) for t, kb, shm in self.rss if t >= a + d - window]
         if not first or not last:
             self.fail("memory: too few VmRSS readings")
             return

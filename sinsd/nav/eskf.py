@@ -78,7 +78,9 @@ def _consider_mask(consider: tuple[slice, ...]) -> np.ndarray:
     return mask
 
 
-_NO_MASK, _BA_MASK, _BG_MASK = (_consider_mask(c) for c in ((), _BA_ONLY, _BG_ONLY))
+_NO_CONSIDER: tuple[slice, ...] = ()
+_MASKS = {id(c): _consider_mask(c) for c in (_NO_CONSIDER, _BA_ONLY, _BG_ONLY)}
+"""The consider masks of the filter's own tuples, by identity (slices do not hash)."""
 
 
 def chi2_quantile(p: float, k: int) -> float:
@@ -326,6 +328,10 @@ class EskfParams:
 
     def __post_init__(self) -> None:
         validate(self)
+        if self.kernel == "numba":
+            compiled, why = kernels.compiled()
+            if compiled is None:
+                raise ParamError(f"EskfParams.kernel: 'numba' cannot run here: {why}")
 
 
 VEHICLE_KEYS = (
@@ -469,10 +475,13 @@ class ErrorStateFilter:
         self._bind_state()
         self.q_nb[:] = quat.IDENTITY
         self._kernel = self._update_kernel = self._propagate_kernel = None
+        self.compiled: kernels.Compiled | None = None
+        """The kernels numba compiled, if ``kernel`` took them."""
         if p.kernel != "python":
             compiled, why = kernels.compiled()
             if compiled is None and p.kernel == "numba":
-                raise ParamError(f"EskfParams.kernel = 'numba': {why}")
+                raise ParamError(f"EskfParams.kernel: 'numba' cannot run here: {why}")
+            self.compiled = compiled
             if compiled is not None:
                 self._kernel, self._update_kernel = compiled.strapdown, compiled.update
                 self._propagate_kernel = compiled.propagate
@@ -875,10 +884,11 @@ class ErrorStateFilter:
     def propagate(self) -> float:
         """Propagate the covariance over the samples integrated since the last call (with
         their mean C f̂); returns that interval, s, for the measurements that follow."""
-        if self._kernel is not None and not self._kernel_stale:
+        if self._kernel is not None:
             # The buffers are ahead of the attributes until the filter step begins.
-            self._pull()
+            self._sync()
             self._kernel_stale = True
+            self._due = False
         T, n = self._dt_sum, self._n_sum
         if T <= 0.0:
             return 0.0
@@ -962,7 +972,9 @@ class ErrorStateFilter:
 
     # -- measurements ------------------------------------------------------------
 
-    def _update(self, u: _Meas, gate: float | None, consider: tuple[slice, ...] = ()) -> bool:
+    def _update(
+        self, u: _Meas, gate: float | None, consider: tuple[slice, ...] = _NO_CONSIDER
+    ) -> bool:
         """Kalman update of δx with ``u.H, u.y, u.R``, injected into the nominal state.
 
         With ``gate``, an innovation beyond its χ² quantile is down-weighted (R scaled up
@@ -972,11 +984,8 @@ class ErrorStateFilter:
         P = self.P
         self._excess_P_stale = True
         if self._update_kernel is not None:
-            if not consider:
-                mask = _NO_MASK
-            elif consider is _BA_ONLY or consider is _BG_ONLY:
-                mask = _BA_MASK if consider is _BA_ONLY else _BG_MASK
-            else:
+            mask = _MASKS.get(id(consider))
+            if mask is None:
                 mask = _consider_mask(consider)
             return self._update_kernel(
                 P,
