@@ -46,6 +46,7 @@ from sinsd.daemon.publish import Publisher, Ros2Sink
 from sinsd.daemon.sampler import SamplerError, SamplerProcess
 from sinsd.daemon.sensors import Sensors, stall_hook
 from sinsd.hw.bus import DataReadyTimeoutError, HardwareError
+from sinsd.nav import kernels
 from sinsd.nav.navigator import Navigator
 from sinsd.pipeline import Fanout, Pipeline
 from sinsd.samples import ImuSample, MagSample
@@ -214,6 +215,14 @@ class Daemon:
             sensors, self.pipeline, self.publisher, self.settings, self.keys.prefix, self._sched
         )
         self.health.recorder = self.recorder
+        nav = self.pipeline.nav
+        if nav is not None and nav.params.filter == "eskf":
+            if nav.ins.compiled is not None:
+                log.info("navigator: the error-state filter's kernels compiled by numba")
+            else:
+                auto = nav.params.eskf.kernel == "auto"
+                why = kernels.compiled()[1] if auto else "kernel = python"
+                log.info("navigator: the error-state filter in Python and numpy (%s)", why)
         mag = sensors.mag
         log.info(
             "%s: ADIS16470 at %g Hz, %s; poses at %g Hz under %s; zenoh %s, listen %s, "
