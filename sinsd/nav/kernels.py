@@ -559,7 +559,8 @@ _compiled: list[tuple[Compiled | None, str]] = []
 
 def compiled() -> tuple[Compiled | None, str]:
     """The kernels compiled by numba (once per process, cached on disk where numba may
-    write: NUMBA_CACHE_DIR or beside this file) and "", or None and why not."""
+    write: NUMBA_CACHE_DIR, beside this file, or the user's cache) and "", or None and
+    why not."""
     with _lock:
         if not _compiled:
             _compiled.append(_compile())
