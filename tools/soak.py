@@ -92,8 +92,10 @@ def default_spec(duration_s: float, quick: bool, seed: int) -> str:
         f"mag_dead={d / 3:.3g}+{min(5.0, d / 12):.3g}",
         f"mag_disturbance={d / 2:.3g}+{min(20.0, d / 6):.3g}",
         f"mag_saturation={5 * d / 6:.3g}+{min(3.0, d / 20):.3g}",
-        f"time_jump={d / 4:.3g}",
-        f"time_jump={3 * d / 4:.3g}",
+        # Not at d/4 and 3d/4: for d ≤ 24 s the dead IMU ends exactly there, and a
+        # stamp 50 ms back at that instant starts the episode again (counted twice).
+        f"time_jump={0.3 * d:.3g}",
+        f"time_jump={0.8 * d:.3g}",
     ]
     return ",".join([rates, *episodes, f"seed={seed}"])
 
