@@ -160,3 +160,18 @@ def test_the_levelling_limit_is_the_tilt_the_accelerometers_errors_make():
     run.q_nb[:] = q_side
     assert eval_family.levelling_limit_deg(run, 5) == pytest.approx(0.25, abs=1e-9)
     assert eval_family.metrics(run, _)["tilt_level_deg"] == pytest.approx(0.25, abs=1e-9)
+
+
+def test_a_zero_velocity_begun_while_the_truth_moves_is_a_false_rest():
+    """Two zero-velocity stretches on a run at 1 m/s, one of them over the end of the run:
+    two false rests; the same flags with the truth standing still: none."""
+    run, out = _synthetic(0.01, 0.01)
+    zupt = int(NavFlags.ZUPT)
+    out.flags[100:200] |= zupt
+    out.flags[5000:] |= zupt
+    assert eval_family.metrics(run, out)["false_rests"] == 2
+    run.v_n_m_s[:] = 0.0
+    assert eval_family.metrics(run, out)["false_rests"] == 0
+    out.flags[:] = int(NavFlags.ALIGNED)
+    run.v_n_m_s[:, 0] = 1.0
+    assert eval_family.metrics(run, out)["false_rests"] == 0

@@ -25,6 +25,8 @@ so the truth is taken relative to its position then):
   (2 if consistent); the same share for the horizontal velocity against the filter's
   velocity variance (floored at 1 (mm/s)²; error-state filter only) and its median NEES
   (1.39 if consistent: a lower one is a pessimistic σ, which lets a false rest pass);
+* false rests: zero velocities the filter began while the truth moved faster than
+  ``FALSE_REST_SPEED_M_S`` (a glide or a slow turn taken for a stop);
 * whether and when the run aligned, and how much path the alignment swallowed.
 
 Summaries by vehicle kind (and over all runs) and by IMU rate give the median, the mean
@@ -68,6 +70,9 @@ VAR_FLOOR_M2 = 1e-6
 """Position variance floor for the 2σ share and the NEES (the start, where both are 0)."""
 VAR_FLOOR_M2_S2 = 1e-6
 """Velocity variance floor, likewise."""
+FALSE_REST_SPEED_M_S = 0.03
+"""A zero velocity begun while the true horizontal speed is above this is a false rest
+(six times the 5 mm/s the filter takes a rest's velocity to spread by)."""
 
 METRICS: tuple[tuple[str, str, str | float], ...] = (
     # key, column title, which end is worse: "max", "min", or the consistent value (the
@@ -81,6 +86,7 @@ METRICS: tuple[tuple[str, str, str | float], ...] = (
     ("nees_mean", "NEES (mean, 2 if consistent)", 2.0),
     ("v_within_2sigma_pct", "velocity within 2σ, %", "min"),
     ("v_nees_median", "velocity NEES (median, 1.39 if consistent)", 2.0 * math.log(2.0)),
+    ("false_rests", "false rests", "max"),
 )
 
 
@@ -233,10 +239,20 @@ def metrics(run: FamilyRun, out: _Collect) -> dict[str, object]:
         "nees_mean": float(np.mean(d2)),
         "v_within_2sigma_pct": 100.0 * float(np.mean(d2v <= 4.0)) if has_v else nan,
         "v_nees_median": float(np.median(d2v)) if has_v else nan,
+        "false_rests": false_rests(run, out, k0),
         "align_end_s": float(run.t_s[k0]),
         "path_in_alignment_m": before,
     }
     return rec
+
+
+def false_rests(run: FamilyRun, out: _Collect, k0: int) -> int:
+    """Zero velocities begun after sample ``k0`` while the truth moved faster than
+    ``FALSE_REST_SPEED_M_S``."""
+    z = (out.flags[k0:] & int(NavFlags.ZUPT)) > 0
+    begins = np.flatnonzero(z[1:] & ~z[:-1]) + 1
+    speed = np.linalg.norm(run.v_n_m_s[k0:, :2][begins], axis=1)
+    return int(np.sum(speed > FALSE_REST_SPEED_M_S))
 
 
 def evaluate_seed(seed: int, config_path: str | None) -> dict[str, object]:
