@@ -474,19 +474,17 @@ class ErrorStateFilter:
         self._c = np.zeros(kernels.N_C)
         self._bind_state()
         self.q_nb[:] = quat.IDENTITY
-        self._kernel = self._update_kernel = self._propagate_kernel = None
-        self.compiled: kernels.Compiled | None = None
+        # (EskfParams has made sure that kernel = "numba" compiles.)
+        self.compiled: kernels.Compiled | None = (
+            None if p.kernel == "python" else kernels.compiled()[0]
+        )
         """The kernels numba compiled, if ``kernel`` took them."""
-        if p.kernel != "python":
-            compiled, why = kernels.compiled()
-            if compiled is None and p.kernel == "numba":
-                raise ParamError(f"EskfParams.kernel: 'numba' cannot run here: {why}")
-            self.compiled = compiled
-            if compiled is not None:
-                self._kernel, self._update_kernel = compiled.strapdown, compiled.update
-                self._propagate_kernel = compiled.propagate
+        self._kernel = None if self.compiled is None else self.compiled.strapdown
+        """The compiled strapdown (the per-sample call, without the attribute hop)."""
         self._kernel_stale = True
         """Whether the attributes the kernel's buffers mirror changed (a filter step)."""
+        self._coefficients_stale = True
+        """Whether the kernel's coefficients other than ``_excess_P`` changed (initialise)."""
         self._due = False
         self.P = np.zeros((N_ERR, N_ERR))
         self.u_n = np.array([0.0, 0.0, 1.0])
@@ -661,7 +659,7 @@ class ErrorStateFilter:
         self.a_n.fill(0.0)
         self._a_lp.fill(0.0)
         self._excess_P_stale = True
-        self._kernel_stale = True
+        self._kernel_stale = self._coefficients_stale = True
         self._dyn2 = 0.0
         self._excess_s = 0.0
         self._refused_s = 0.0
@@ -845,6 +843,10 @@ class ErrorStateFilter:
             float(self._n_sum),
             self._dt_sample,
         )
+        if not self._coefficients_stale:
+            self._c[kernels.C_EXCESS_P] = self._excess_P
+            self._kernel_stale = False
+            return
         fip = self._f_int_period_s
         self._c[:] = (
             self.g,
@@ -860,6 +862,7 @@ class ErrorStateFilter:
             self._excess_P,
             float(self._samples_per_step),
         )
+        self._coefficients_stale = False
         self._kernel_stale = False
 
     def pending(self) -> tuple[float, int]:
@@ -943,8 +946,8 @@ class ErrorStateFilter:
         qg = (self._q_gyro + self._gyro_err2 * w2) * dt_s
         qa = (self._q_acc + self._acc_err2 * a2) * dt_s
         qbg, qba = self._q_bg * dt_s, self._q_ba * dt_s
-        if self._propagate_kernel is not None:
-            self._propagate_kernel(
+        if self.compiled is not None:
+            self.compiled.propagate(
                 self.P, self._Phi, self._tmp, self._C, Cf, dt_s, qg, qa, qbg, qba
             )
             return
@@ -983,11 +986,11 @@ class ErrorStateFilter:
         move them, and their own covariance is kept."""
         P = self.P
         self._excess_P_stale = True
-        if self._update_kernel is not None:
+        if self.compiled is not None:
             mask = _MASKS.get(id(consider))
             if mask is None:
                 mask = _consider_mask(consider)
-            return self._update_kernel(
+            return self.compiled.update(
                 P,
                 u.H,
                 u.y,
