@@ -5,6 +5,8 @@
   each call timed on its own over a simulated handheld run (truth and the ADIS16470
   error model, an ideal field at ``--mag-divider`` times fewer samples);
 * array allocations per navigator step (numpy's allocator, counted);
+* numba's start in a fresh process (its import and the kernels, compiled into an empty
+  cache, then loaded from it), when numba is installed;
 * replay throughput, whole process included: ``sinsd replay`` over a sensor CSV of the
   run against a script running ``ahrs``' EKF over the same CSV (read with ``csv``);
 * with ``--daemon-s S``: ``tools/bench_daemon.py`` at 2000 Hz IMU and 146 Hz field (the
@@ -180,6 +182,24 @@ _AHRS_REPLAY = textwrap.dedent(
 )
 
 
+_KERNEL_START = (
+    "import time; t = time.perf_counter(); from sinsd.nav import kernels; "
+    "c, why = kernels.compiled(); print(time.perf_counter() - t if c else why)"
+)
+
+
+def bench_kernel_start(tmp: Path) -> dict[str, str]:
+    """numba's start in a fresh process, s: importing it and compiling the kernels into an
+    empty cache, then importing it and loading them from that cache."""
+    env = {**os.environ, "NUMBA_CACHE_DIR": str(tmp / "numba-cache")}
+    out = {}
+    for name in ("compiled into an empty cache", "loaded from the cache"):
+        proc = subprocess.run([sys.executable, "-c", _KERNEL_START], capture_output=True,
+                              text=True, env=env)  # fmt: skip
+        out[name] = proc.stdout.strip() or proc.stderr.strip()[-300:]
+    return out
+
+
 def bench_replay(
     t_ns, omega, f, mag, rate_hz, divider, tmp: Path, kernels: tuple[str, ...]
 ) -> dict[str, float]:
@@ -251,6 +271,12 @@ def main(argv: list[str] | None = None) -> int:
     print("|---|---|")
     for name, us in rep.items():
         print(f"| {name} | {us:.1f} |")
+    if "numba" in kernels:
+        with tempfile.TemporaryDirectory() as tmp:
+            start = bench_kernel_start(Path(tmp))
+        print("\n## numba's start, fresh process (import and kernels), s\n")
+        for name, v in start.items():
+            print(f"- {name}: {v}")
     for kernel in kernels:
         name = f"sinsd replay ({_KERNEL_NAMES[kernel]})"
         if "ahrs EKF (script)" in rep and name in rep:

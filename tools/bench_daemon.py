@@ -126,7 +126,7 @@ def bench(
     duration_s: float,
     warmup_s: float,
     sampler: str = "process",
-    kernel: str = "auto",
+    kernel: str | None = None,
 ) -> dict:
     port = _free_port()
     endpoint = f"tcp/127.0.0.1:{port}"
@@ -138,8 +138,8 @@ def bench(
             f'[zenoh]\nlisten = ["{endpoint}"]\nprefix = "{prefix}"\n'
             f'[daemon]\nstate_directory = "{tmp}/state"\npublish_rate_hz = 0.0\n'
             f'sampler = "{sampler}"\n'
-            f'[eskf]\nkernel = "{kernel}"\n'
             f"[hardware]\nimu_rate_hz = {imu_rate}\nmag_rate_hz = {mag_rate}\n"
+            + ("" if kernel is None else f'[eskf]\nkernel = "{kernel}"\n')
         )
         cmd = [sys.executable, "-m", "sinsd", "run", "--sim", "static", "--config", str(cfg)]
         proc = subprocess.Popen(cmd, stderr=subprocess.PIPE, text=True)
@@ -292,8 +292,8 @@ def main() -> int:
     ap.add_argument(
         "--kernel",
         choices=("auto", "numba", "python"),
-        default="auto",
-        help="[eskf] kernel: the filter compiled by numba or in Python (default: %(default)s)",
+        help="[eskf] kernel: the filter compiled by numba or in Python (default: the "
+        "configuration's)",
     )
     ap.add_argument("--json", action="store_true", help="print the results as JSON")
     args = ap.parse_args()
