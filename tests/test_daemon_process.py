@@ -14,7 +14,7 @@ import pytest
 from daemon_helpers import free_port, run_daemon, start_daemon, stop, write_config
 
 WATCHDOG_USEC = 400_000  # pings every 0.2 s
-STALL_AFTER_S = 2.0
+STALL_AFTER_S = 3.0  # after the start: numba's load (~0.7 s) and the alignment first
 STALL_S = 1.5
 
 
@@ -36,7 +36,7 @@ def test_ready_then_watchdog_pings_that_a_stalled_loop_stops(tmp_path):
         f"[sim]\nloop_stall_after_s = {STALL_AFTER_S}\nloop_stall_s = {STALL_S}\n",
     )
     env = {"NOTIFY_SOCKET": path, "WATCHDOG_USEC": str(WATCHDOG_USEC)}
-    proc = start_daemon(cfg, "static", env, "--duration", "6")
+    proc = start_daemon(cfg, "static", env, "--duration", "7")
     messages: list[tuple[float, str]] = []
     try:
         deadline = time.monotonic() + 25.0
