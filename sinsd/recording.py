@@ -12,9 +12,11 @@ from __future__ import annotations
 import contextlib
 import csv
 import heapq
+import io
+import itertools
 import math
 import re
-from collections.abc import Iterator, Sequence
+from collections.abc import Iterable, Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TextIO
@@ -174,10 +176,10 @@ _BINARY_KINDS = (
 )
 
 
-def _text_lines(fh: TextIO, path: Path, what: str) -> Iterator[str]:
-    """The lines of ``fh``; a NUL or a byte that is not UTF-8 is a RecordingError naming
-    its line (a binary file, a compressed recording, an image)."""
-    for n, line in enumerate(fh, 1):
+def _text_lines(lines: Iterable[str], path: Path, what: str, first: int = 1) -> Iterator[str]:
+    """``lines`` (line ``first`` onwards); a NUL or a byte that is not UTF-8 is a
+    RecordingError naming its line (a binary file, a compressed recording, an image)."""
+    for n, line in enumerate(lines, first):
         if "\0" not in line and (line.isascii() or not _UNDECODED.search(line)):
             yield line
             continue
@@ -193,66 +195,179 @@ def _text_lines(fh: TextIO, path: Path, what: str) -> Iterator[str]:
         raise RecordingError(f"{path}:{n}: not a text file, expected a {what}: {kind}")
 
 
+def _csv_records(
+    lines: Iterable[str], path: Path, what: str, first: int = 1
+) -> Iterator[tuple[int, list[str]]]:
+    """(line number, fields) of each CSV record in ``lines`` (line ``first`` onwards)."""
+    reader = csv.reader(_text_lines(lines, path, what, first))
+    while True:
+        try:
+            row = next(reader)
+        except StopIteration:
+            return
+        except csv.Error as exc:  # e.g. a field beyond csv's size limit
+            raise RecordingError(f"{path}:{first - 1 + reader.line_num}: {exc}") from None
+        yield first - 1 + reader.line_num, row
+
+
 def _csv_rows(path: Path, what: str) -> Iterator[tuple[int, list[str]]]:
     """(line number, fields) of each CSV record, header included."""
     with _open(path) as fh:
-        reader = csv.reader(_text_lines(fh, path, what))
-        while True:
-            try:
-                row = next(reader)
-            except StopIteration:
-                return
-            except csv.Error as exc:  # e.g. a field beyond csv's size limit
-                raise RecordingError(f"{path}:{reader.line_num}: {exc}") from None
-            yield reader.line_num, row
+        yield from _csv_records(fh, path, what)
 
 
-def read_sensor_csv(path: str | Path) -> Iterator[SensorRow]:
-    """Rows of a sensor CSV, validated, in file order (time must not decrease).
+_BLOCK_LINES = 4096
+"""Sensor CSV lines the bulk reader parses at once (about 0.4 MB of text)."""
+_EXACT_T_S = 2.0e6
+"""Below this (23 days), a time of at most nine decimals read as a float and rounded to
+ns is exact (error < 0.25 ns); later times are converted from their text one by one."""
+_LONG_FRACTION = re.compile(r"\n[^,\n]*\.\d{10}")
+"""A time of ten or more decimals (after a newline): the exact reader truncates to ns."""
+_EMPTY_GROUP = ",nan,nan,nan"
+_NAN = float("nan")
+_Block = tuple[list[int], list[list[float]]]
+"""Times (ns) and rows of gyro, accelerometer and field values (NaN: an empty group)."""
+
+
+def _bulk_block(lines: list[str], t_prev_ns: int) -> _Block | None:
+    """Sensor rows (header excluded) parsed at once, if every row is what sinsd writes
+    or another writer's plain decimals: each group whole or empty, every value finite,
+    times >= 0 and not decreasing from ``t_prev_ns``. None for anything else, which
+    the row-by-row reader then reads (and names the problem of, if there is one)."""
+    text = "".join(lines)
+    if "\r" in text:
+        text = text.replace("\r\n", "\n")
+    # Letters (nan, inf), quotes, NUL, stray CRs, non-ASCII: the row-by-row reader's.
+    if (
+        not text.isascii()
+        or any(c in text for c in '"\0\rnN')
+        or _LONG_FRACTION.search("\n" + text)
+    ):
+        return None
+    text = text.replace(",,,", _EMPTY_GROUP)  # (an empty group is three empty fields)
+    if ",," in text or ",\n" in text or text.endswith(","):
+        return None  # a group with one or two fields empty
+    try:
+        a = np.loadtxt(io.StringIO(text), delimiter=",", comments=None, ndmin=2)
+    except ValueError:
+        return None
+    if a.shape != (len(lines), len(SENSOR_HEADER)):
+        return None  # (loadtxt skips blank lines)
+    t_s = a[:, 0]
+    if not (t_s.min() >= 0.0 and t_s.max() < 1e9):
+        return None
+    if t_s.max() < _EXACT_T_S:
+        t_ns = np.rint(t_s * 1e9).astype(np.int64)
+    else:
+        t_ns = np.array([_seconds_to_ns(x[: x.index(",")], 0.0) for x in lines], np.int64)
+    if t_ns[0] < t_prev_ns or (t_ns[1:] < t_ns[:-1]).any():
+        return None
+    v = a[:, 1:]
+    empty = np.isnan(v)
+    gyr, acc, mag = empty[:, 0:3], empty[:, 3:6], empty[:, 6:9]
+    imu_empty, mag_empty = gyr.any(axis=1), mag.any(axis=1)
+    if (
+        (imu_empty != gyr.all(axis=1)).any()
+        or (imu_empty != acc.any(axis=1)).any()
+        or (imu_empty != acc.all(axis=1)).any()
+        or (mag_empty != mag.all(axis=1)).any()
+        or (imu_empty & mag_empty).any()
+        or np.isinf(v).any()  # (1e999)
+    ):
+        return None
+    return t_ns.tolist(), v.tolist()
+
+
+def _sensor_blocks(path: str | Path) -> Iterator[_Block]:
+    """The rows of a sensor CSV, validated, in file order (time must not decrease), in
+    blocks; bulk-parsed while rows look as sinsd writes them, row by row from the first
+    block that does not (to the end: a quoted field may span lines).
 
     A file without a sample row is an error, raised after the header was read."""
     path = Path(path)
-    with contextlib.closing(_csv_rows(path, "sensor CSV")) as rows:
-        _, header = next(rows, (1, None))
+    with _open(path) as fh:
+        first = fh.readline()
+        _, header = next(_csv_records([first] if first else [], path, "sensor CSV"), (1, None))
         if header is None:
             raise RecordingError(f"{path}:1: empty file, expected the sensor CSV header")
         if tuple(h.strip() for h in header) != SENSOR_HEADER:
             raise RecordingError(
                 f"{path}:1: not a sensor CSV header; expected exactly {','.join(SENSOR_HEADER)}"
             )
-        t_prev, t_prev_ns = -math.inf, -1
-        for line, row in rows:
-            where = f"{path}:{line}"
-            if not row:
-                raise RecordingError(f"{where}: empty line")
-            if len(row) != len(SENSOR_HEADER):
-                raise RecordingError(f"{where}: {len(row)} fields, expected {len(SENSOR_HEADER)}")
-            t_s = _number(where, "t_s", row[0])
-            t_ns = _time_ns(where, row[0], t_s)
-            if t_ns < t_prev_ns:
-                raise RecordingError(f"{where}: t_s = {t_s} goes back in time (previous {t_prev})")
-            t_prev, t_prev_ns = t_s, t_ns
-            gyr = _parse_group(row[1:4], where, SENSOR_HEADER[1:4])
-            acc = _parse_group(row[4:7], where, SENSOR_HEADER[4:7])
-            mag = _parse_group(row[7:10], where, SENSOR_HEADER[7:10])
-            if (gyr is None) != (acc is None):
-                raise RecordingError(f"{where}: gyro and accelerometer fields must come together")
-            if gyr is None and mag is None:
-                raise RecordingError(f"{where}: row has neither IMU nor magnetometer values")
-            yield SensorRow(t_ns, gyr, acc, mag)
+        t_prev_ns, line = -1, 2
+        while True:
+            lines = list(itertools.islice(fh, _BLOCK_LINES))
+            if not lines:
+                break
+            block = _bulk_block(lines, t_prev_ns)
+            if block is None:
+                rest = _csv_records(itertools.chain(lines, fh), path, "sensor CSV", line)
+                for row in _checked_rows(path, rest, t_prev_ns):
+                    t_prev_ns = row.t_ns
+                    yield [row.t_ns], [
+                        [*(row.omega_s_rad_s or _NO_GROUP), *(row.f_s_m_s2 or _NO_GROUP),
+                         *(row.mag_s_uT or _NO_GROUP)]
+                    ]  # fmt: skip
+                break
+            t_prev_ns = block[0][-1]
+            line += len(lines)
+            yield block
         if t_prev_ns < 0:
             raise RecordingError(f"{path}: no samples: the file has the sensor CSV header only")
+
+
+_NO_GROUP = (_NAN, _NAN, _NAN)
+
+
+def _checked_rows(
+    path: Path, rows: Iterator[tuple[int, list[str]]], t_prev_ns: int
+) -> Iterator[SensorRow]:
+    """Sensor rows checked one by one (time must not decrease from ``t_prev_ns``)."""
+    t_prev: float | str = "-" if t_prev_ns < 0 else format_t_s(t_prev_ns)
+    for line, row in rows:
+        where = f"{path}:{line}"
+        if not row:
+            raise RecordingError(f"{where}: empty line")
+        if len(row) != len(SENSOR_HEADER):
+            raise RecordingError(f"{where}: {len(row)} fields, expected {len(SENSOR_HEADER)}")
+        t_s = _number(where, "t_s", row[0])
+        t_ns = _time_ns(where, row[0], t_s)
+        if t_ns < t_prev_ns:
+            raise RecordingError(f"{where}: t_s = {t_s} goes back in time (previous {t_prev})")
+        t_prev, t_prev_ns = t_s, t_ns
+        gyr = _parse_group(row[1:4], where, SENSOR_HEADER[1:4])
+        acc = _parse_group(row[4:7], where, SENSOR_HEADER[4:7])
+        mag = _parse_group(row[7:10], where, SENSOR_HEADER[7:10])
+        if (gyr is None) != (acc is None):
+            raise RecordingError(f"{where}: gyro and accelerometer fields must come together")
+        if gyr is None and mag is None:
+            raise RecordingError(f"{where}: row has neither IMU nor magnetometer values")
+        yield SensorRow(t_ns, gyr, acc, mag)
+
+
+def _group(r: list[float], i: int) -> tuple[float, float, float] | None:
+    x = r[i]
+    return None if x != x else (x, r[i + 1], r[i + 2])
+
+
+def read_sensor_csv(path: str | Path) -> Iterator[SensorRow]:
+    """Rows of a sensor CSV, validated, in file order (time must not decrease).
+
+    A file without a sample row is an error, raised after the header was read."""
+    for times, rows in _sensor_blocks(path):
+        for t_ns, r in zip(times, rows, strict=True):
+            yield SensorRow(t_ns, _group(r, 0), _group(r, 3), _group(r, 6))
 
 
 def read_sensor_samples(path: str | Path) -> Iterator[ImuSample | MagSample]:
     """The samples of a sensor CSV in file order; a row with both groups gives its field
     sample first (it is applied at the IMU step of the same time)."""
-    for row in read_sensor_csv(path):
-        if row.mag_s_uT is not None:
-            yield MagSample(row.t_ns, row.mag_s_uT)
-        if row.omega_s_rad_s is not None:
-            assert row.f_s_m_s2 is not None
-            yield ImuSample(row.t_ns, row.omega_s_rad_s, row.f_s_m_s2)
+    for times, rows in _sensor_blocks(path):
+        for t_ns, r in zip(times, rows, strict=True):
+            if r[6] == r[6]:  # (NaN: no field sample)
+                yield MagSample(t_ns, (r[6], r[7], r[8]))
+            if r[0] == r[0]:
+                yield ImuSample(t_ns, (r[0], r[1], r[2]), (r[3], r[4], r[5]))
 
 
 def _fmt(x: float) -> str:

@@ -1,8 +1,11 @@
 import io
+import itertools
+import random
 
 import pytest
 
 from sinsd.recording import (
+    _BLOCK_LINES,
     SENSOR_HEADER,
     PoseCsvWriter,
     RecordingError,
@@ -152,6 +155,89 @@ def test_timestamps_round_trip_exactly_after_weeks_of_uptime(tmp_path):
         for t in times:
             w.write(t, mag_s_uT=(1.0, 2.0, 3.0))
     assert [r.t_ns for r in read_sensor_csv(p)] == times
+
+
+def _row_by_row(path):
+    """The oracle: every row through the csv module and the per-field checks."""
+    from sinsd.recording import _checked_rows, _csv_rows
+
+    return list(_checked_rows(path, itertools.islice(_csv_rows(path, "sensor CSV"), 1, None), -1))
+
+
+def _random_sensor_csv(path, n, seed, *, start_ns=1_000_000_000, period_ns=500_000):
+    rng = random.Random(seed)
+    with path.open("w", newline="") as fh:
+        w = SensorCsvWriter(fh)
+        t = start_ns
+        for k in range(n):
+            t += period_ns if rng.random() > 0.01 else 0  # (equal times are allowed)
+            imu = k % 17 != 5  # some field-only rows
+            mag = (rng.gauss(20, 5), rng.gauss(0, 5), rng.gauss(-40, 5))
+            if imu and k % 13:
+                mag = None
+            w.write(
+                t,
+                (rng.gauss(0, 1), rng.gauss(0, 1e-3), rng.gauss(0, 1e3)) if imu else None,
+                (rng.gauss(0, 1e-7), rng.gauss(0, 1), 9.80665 + rng.gauss(0, 1)) if imu else None,
+                mag,
+            )
+    return path
+
+
+@pytest.mark.parametrize("start_ns", [1_000_000_000, 3 * 86400 * 10**9 + 7])
+def test_bulk_reader_gives_the_row_by_row_values(tmp_path, start_ns):
+    # Several blocks of rows as sinsd writes them, before and after the uptime beyond
+    # which times are converted from their text.
+    p = _random_sensor_csv(tmp_path / "s.csv", 3 * _BLOCK_LINES + 11, seed=4, start_ns=start_ns)
+    rows = list(read_sensor_csv(p))
+    assert rows == _row_by_row(p)
+    assert len(rows) == 3 * _BLOCK_LINES + 11
+    samples = list(read_sensor_samples(p))
+    groups = [(r.mag_s_uT is not None) + (r.omega_s_rad_s is not None) for r in rows]
+    assert len(samples) == sum(groups)
+
+
+@pytest.mark.parametrize(
+    "row",
+    [
+        " {t} , +0.1,0.2 ,3e-1,0,0,9.8,,,",  # spaces, signs, exponents
+        "{t}9,0.1,0.2,0.3,0,0,9.8,,,",  # ten decimals: truncated to ns, not rounded
+        "{t},1_0,0.2,0.3,0,0,9.8,,,",  # what float() accepts and loadtxt does not
+        "{t},,,,,,,20,0,-45",
+    ],
+)
+def test_bulk_reader_hands_unusual_rows_to_the_exact_reader(tmp_path, row):
+    lines = [f"{1 + k * 0.0005:.9f},0.1,0.2,0.3,0,0,9.8,,," for k in range(_BLOCK_LINES + 50)]
+    lines[_BLOCK_LINES + 20] = row.format(t=f"{1 + (_BLOCK_LINES + 20) * 0.0005:.9f}")
+    p = write(tmp_path, *lines)
+    assert list(read_sensor_csv(p)) == _row_by_row(p)
+    crlf = tmp_path / "crlf.csv"
+    crlf.write_bytes(p.read_bytes().replace(b"\n", b"\r\n"))
+    assert list(read_sensor_csv(crlf)) == _row_by_row(p)
+
+
+@pytest.mark.parametrize(
+    ("bad", "words"),
+    [
+        ("x,0,0,0,0,0,9.8,,,", "t_s = 'x' is not a number"),
+        ("0.1,0,0,0,0,0,9.8,,,", "goes back in time"),
+        ("{t},0,0,0,0,0,9.8,1,,", "incomplete group"),
+        ("{t},0,0,0,0,0,9.8,1e999,0,0", "not finite"),
+        ("{t},0,0,0,0,0,9.8,,", "9 fields"),
+        ("", "empty line"),
+    ],
+)
+def test_bulk_reader_errors_name_the_line_in_a_later_block(tmp_path, bad, words):
+    n = 2 * _BLOCK_LINES + 100
+    lines = [f"{1 + k * 0.0005:.9f},0,0,0,0,0,9.8,,," for k in range(n)]
+    at = _BLOCK_LINES + 40  # (0-based: file line at + 2)
+    lines[at] = bad.format(t=f"{1 + at * 0.0005:.9f}")
+    p = write(tmp_path, *lines)
+    got = []
+    with pytest.raises(RecordingError, match=words) as exc:
+        got.extend(read_sensor_csv(p))
+    assert str(exc.value).startswith(f"{p}:{at + 2}:")
+    assert len(got) == at  # every row before it was delivered
 
 
 def test_pose_csv_errors_name_the_column(tmp_path):
