@@ -127,6 +127,7 @@ def bench(
     warmup_s: float,
     sampler: str = "process",
     kernel: str | None = None,
+    sched_priority: int = 0,
 ) -> dict:
     port = _free_port()
     endpoint = f"tcp/127.0.0.1:{port}"
@@ -137,7 +138,7 @@ def bench(
             "[navigation]\nalign_max_s = 1.0\n"
             f'[zenoh]\nlisten = ["{endpoint}"]\nprefix = "{prefix}"\n'
             f'[daemon]\nstate_directory = "{tmp}/state"\npublish_rate_hz = 0.0\n'
-            f'sampler = "{sampler}"\n'
+            f'sampler = "{sampler}"\nsched_priority = {sched_priority}\n'
             f"[hardware]\nimu_rate_hz = {imu_rate}\nmag_rate_hz = {mag_rate}\n"
             + ("" if kernel is None else f'[eskf]\nkernel = "{kernel}"\n')
         )
@@ -295,6 +296,14 @@ def main() -> int:
         help="[eskf] kernel: the filter compiled by numba or in Python (default: the "
         "configuration's)",
     )
+    ap.add_argument(
+        "--sched-priority",
+        type=int,
+        default=0,
+        metavar="N",
+        help="[daemon] sched_priority: SCHED_FIFO priority of the sampling loop, as the "
+        "systemd unit sets it (40); 0: SCHED_OTHER (default: %(default)s)",
+    )
     ap.add_argument("--json", action="store_true", help="print the results as JSON")
     args = ap.parse_args()
     if args.sampler_alone:
@@ -310,7 +319,15 @@ def main() -> int:
             )
         return 0
     results = [
-        bench(r, args.mag_rate, args.duration, args.warmup, args.sampler, args.kernel)
+        bench(
+            r,
+            args.mag_rate,
+            args.duration,
+            args.warmup,
+            args.sampler,
+            args.kernel,
+            args.sched_priority,
+        )
         for r in args.imu_rate
     ]
     if args.json:
