@@ -23,6 +23,7 @@ up to its last whole chunk.
 
 from __future__ import annotations
 
+import io
 import json
 import struct
 from collections.abc import Iterator, Mapping
@@ -30,9 +31,11 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO, Any, Final
 
+from mcap.data_stream import ReadDataStream
 from mcap.exceptions import McapError
-from mcap.records import Channel, Message, Metadata, Schema
-from mcap.stream_reader import StreamReader
+from mcap.opcode import Opcode
+from mcap.records import Channel, Chunk, Message, Metadata, Schema
+from mcap.stream_reader import StreamReader, get_chunk_data_stream
 from mcap.writer import CompressionType, Writer
 
 from sinsd import rosmsg
@@ -271,8 +274,14 @@ class McapRecording:
         self.truncated = ""
         try:
             with open(self.path, "rb") as fh:
-                for rec in StreamReader(fh, validate_crcs=True).records:
-                    if isinstance(rec, Message):
+                reader = _InOrderReader(fh, validate_crcs=True, emit_chunks=True)
+                for rec in reader.records:
+                    if isinstance(rec, Chunk):
+                        for ch, log_time, data in _chunk_messages(rec, channels, schemas):
+                            topic, schema = channels[ch]
+                            counts[topic] = counts.get(topic, 0) + 1
+                            yield topic, schema, log_time, data
+                    elif isinstance(rec, Message):
                         topic, schema = channels[rec.channel_id]
                         counts[topic] = counts.get(topic, 0) + 1
                         yield topic, schema, rec.log_time, rec.data
@@ -320,6 +329,52 @@ class McapRecording:
         for _, schema, _, data in self.messages():
             if schema == rosmsg.NavPoseCdr.TYPE:
                 yield rosmsg.decode_nav_pose(data)
+
+
+class _InOrderReader(StreamReader):
+    """The library's stream reader without the message indexes (a replay reads in file
+    order; parsing them entry by entry cost as much as the messages)."""
+
+    def _read_record(self, opcode: int, length: int) -> Any:
+        if opcode == Opcode.MESSAGE_INDEX:
+            self._stream.read(length)  # (read, not skipped: the data section's CRC needs it)
+            return None
+        return super()._read_record(opcode, length)
+
+
+_RECORD_HEAD = struct.Struct("<BQ")
+_MESSAGE_HEAD = struct.Struct("<HIQQ")
+"""A message record's fields before its data: channel id, sequence, log and publish time."""
+
+
+def _chunk_messages(
+    chunk: Chunk, channels: dict[int, tuple[str, str]], schemas: dict[int, str]
+) -> Iterator[tuple[int, int, bytes]]:
+    """(channel id, log time ns, data) of the messages in ``chunk`` (its CRC checked
+    first), the channels and schemas it holds entered into ``channels``/``schemas``.
+
+    The messages are cut out here, one struct call each: the library reads a message
+    field by field, which cost more than the navigator's step per IMU sample."""
+    stream, n = get_chunk_data_stream(chunk, validate_crc=True)
+    data = stream.read(n) if n else b""
+    pos = 0
+    while pos < n:
+        op, length = _RECORD_HEAD.unpack_from(data, pos)
+        start = pos + _RECORD_HEAD.size
+        pos = start + length
+        if pos > n:
+            raise McapError(f"a record in a chunk runs {pos - n} bytes past the chunk's end")
+        if op == Opcode.MESSAGE:
+            if length < _MESSAGE_HEAD.size:
+                raise McapError(f"a message record of {length} bytes in a chunk")
+            ch, _, log_time, _ = _MESSAGE_HEAD.unpack_from(data, start)
+            yield ch, log_time, data[start + _MESSAGE_HEAD.size : pos]
+        elif op == Opcode.CHANNEL:
+            c = Channel.read(ReadDataStream(io.BytesIO(data[start:pos])))
+            channels[c.id] = (c.topic, schemas.get(c.schema_id, ""))
+        elif op == Opcode.SCHEMA:
+            sc = Schema.read(ReadDataStream(io.BytesIO(data[start:pos])))
+            schemas[sc.id] = sc.name
 
 
 _MAGIC: Final = b"\x89MCAP0\r\n"

@@ -233,6 +233,39 @@ def test_ros_tools_decode_every_message_from_the_files_own_schemas(recorded) -> 
     }
 
 
+@pytest.mark.parametrize("compression", sorted(mcapfile.COMPRESSIONS))
+def test_messages_are_the_mcap_librarys_in_file_order(tmp_path, compression) -> None:
+    # The chunks are cut up by sinsd (struct per message, indexes skipped): the library's
+    # own reader is the oracle, for each compression the writer offers.
+    from mcap.reader import make_reader
+
+    path = tmp_path / f"{compression}.mcap"
+    _record(path, compression=compression, flush_period_s=0.3)
+    with open(path, "rb") as fh:
+        oracle = [
+            (ch.topic, sc.name if sc else "", m.log_time, m.data)
+            for sc, ch, m in make_reader(fh).iter_messages(log_time_order=False)
+        ]
+    rec = mcapfile.read(path)
+    assert list(rec.messages()) == oracle
+    assert rec.truncated == ""
+    assert len({m[0] for m in oracle}) >= 3 and len(oracle) > 1000
+
+
+def test_a_corrupt_chunk_ends_the_reading_before_it(tmp_path) -> None:
+    path = tmp_path / "c.mcap"
+    _record(path, compression="none", flush_period_s=0.3)
+    data = bytearray(path.read_bytes())
+    n_all = len(list(mcapfile.read(path).messages()))
+    data[len(data) // 2] ^= 0xFF  # inside a chunk: its CRC no longer matches
+    bad = tmp_path / "bad.mcap"
+    bad.write_bytes(bytes(data))
+    rec = mcapfile.read(bad)
+    n = len(list(rec.messages()))
+    assert "crc" in rec.truncated.lower()
+    assert 0.2 * n_all < n < 0.8 * n_all
+
+
 def test_a_truncated_file_reads_up_to_its_last_chunk(recorded, tmp_path) -> None:
     path, _ = recorded
     whole = path.read_bytes()
