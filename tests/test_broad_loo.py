@@ -185,6 +185,23 @@ def test_the_run_key_and_fingerprint_tell_the_filters_apart(
     assert broad_loo.run_fingerprint(article, "code", "trial", "mag") != fp[0]
 
 
+def test_a_vehicle_kind_names_the_runs_and_reaches_sinsd(tmp_path: Path) -> None:
+    import sinsd.config
+
+    ov = (("eskf.acc_dyn_weight", 0.1),)
+    plain, held = (
+        broad_loo.Run(TRIAL, "eskf", ov),
+        broad_loo.Run(TRIAL, "eskf", ov, kind="handheld"),
+    )
+    assert held.key == "filter=eskf+kind=handheld+eskf.acc_dyn_weight=0.1"
+    assert broad_loo.cache_path(Path("w"), plain) != broad_loo.cache_path(Path("w"), held)
+    cfg = tmp_path / "c.toml"
+    cfg.write_text(held.config_text, encoding="utf-8")
+    nav = sinsd.config.load(cfg).navigation
+    assert nav.eskf.speed_sigma_m_s == 0.5  # the handheld preset
+    assert nav.eskf.acc_dyn_weight == 0.1
+
+
 def test_params_belong_to_one_filter_and_the_groups_to_theirs() -> None:
     import sinsd.config
 

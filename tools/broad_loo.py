@@ -310,20 +310,27 @@ def group_means(
 # -- runs --------------------------------------------------------------------------------
 
 
-def run_key(filter: str, overrides: Overrides) -> str:
-    """Directory name of a configuration: ``filter=F`` then ``+section.key=value`` per override.
+def run_key(filter: str, overrides: Overrides, kind: str | None = None) -> str:
+    """Directory name of a configuration: ``filter=F``, ``+kind=K`` if a vehicle kind is
+    set, then ``+section.key=value`` per override.
 
     The filter is always named, so a run's directory does not depend on sinsd's default.
     """
-    return "+".join([f"filter={filter}", *(f"{k}={v:g}" for k, v in overrides)])
+    head = [f"filter={filter}"] + ([] if kind is None else [f"kind={kind}"])
+    return "+".join([*head, *(f"{k}={v:g}" for k, v in overrides)])
 
 
-def config_toml(filter: str, overrides: Overrides, default_filter: str) -> str:
-    """A sinsd TOML setting exactly these keys, and ``[attitude] filter`` if it is not
-    ``default_filter`` (empty for the default filter without overrides: no file)."""
+def config_toml(
+    filter: str, overrides: Overrides, default_filter: str, kind: str | None = None
+) -> str:
+    """A sinsd TOML setting exactly these keys, ``[attitude] filter`` if it is not
+    ``default_filter`` and ``[vehicle] kind`` if given (empty for the default filter
+    without overrides: no file)."""
     sections: dict[str, list[str]] = {}
     if filter != default_filter:
         sections["attitude"] = [f"filter = {json.dumps(filter)}"]
+    if kind is not None:
+        sections["vehicle"] = [f"kind = {json.dumps(kind)}"]
     for name, value in overrides:
         section, _, key = name.partition(".")
         sections.setdefault(section, []).append(f"{key} = {float(value)!r}")
@@ -456,6 +463,8 @@ class Run:
     overrides: Overrides
     samples: int | None = None
     """Replay only the first samples (tests); None: the whole trial."""
+    kind: str | None = None
+    """``[vehicle] kind`` (None: sinsd's default)."""
 
     @property
     def trial(self) -> str:
@@ -463,12 +472,12 @@ class Run:
 
     @property
     def key(self) -> str:
-        return run_key(self.filter, self.overrides)
+        return run_key(self.filter, self.overrides, self.kind)
 
     @property
     def config_text(self) -> str:
         """The run's TOML (empty: sinsd's defaults, no file)."""
-        return config_toml(self.filter, self.overrides, default_filter())
+        return config_toml(self.filter, self.overrides, default_filter(), self.kind)
 
 
 def run_fingerprint(run: Run, code_fp: str, trial_fp: str, mag_fp: str) -> str:
@@ -656,6 +665,8 @@ class Study:
     joint_chosen: dict[str, dict[str, dict[str, float]]]
     """Filter → held-out trial → the combination chosen on the other trials."""
     joint_held_out: dict[str, dict[str, float]]
+    kind: str | None = None
+    """``[vehicle] kind`` of every run (None: sinsd's default)."""
 
     def names_of(self, filter: str) -> list[str]:
         return [n for n in self.names if PARAMS[n].filter == filter]
@@ -667,9 +678,11 @@ def run_study(
     runner: Runner,
     groups: Mapping[str, str],
     samples: int | None = None,
+    kind: str | None = None,
 ) -> Study:
     """The 1-D grids, their leave-one-out, and the joint choice per filter (replays as
-    needed). Each parameter runs on its own filter, whatever sinsd's default is."""
+    needed). Each parameter runs on its own filter, whatever sinsd's default is, with
+    ``[vehicle] kind`` set to ``kind`` if given."""
     trials = [p.stem for p in paths]
     defaults = config_defaults(names)
     grids = {n: full_grid(PARAMS[n].grid, defaults[n]) for n in names}
@@ -682,7 +695,7 @@ def run_study(
         foreign = [k for k in settings if PARAMS[k].filter != filter]
         if foreign:
             raise ValueError(f"{', '.join(foreign)}: not a key of the {filter} filter")
-        return Run(path, filter, canonical(settings, defaults), samples)
+        return Run(path, filter, canonical(settings, defaults), samples, kind)
 
     def grid_run(path: Path, name: str, value: float) -> Run:
         return run_for(path, PARAMS[name].filter, {name: value})
@@ -706,6 +719,7 @@ def run_study(
         + [run_for(by_name[t], f, c) for f in filters for t, c in folds[f].items()]
     )
     return Study(
+        kind=kind,
         trials=trials,
         groups=dict(groups),
         names=list(names),
@@ -782,6 +796,7 @@ def markdown_report(
         "scores. One parameter at a time, the others at their defaults. *Filter*: the "
         f"`[attitude] filter` every run of the row used (sinsd's default: {default_filter()}).",
         "",
+        *([] if s.kind is None else [f'Every run with `[vehicle] kind = "{s.kind}"`.', ""]),
         "| parameter | filter | default | grid | default mean | all-in best | all-in mean "
         "| LOO mean | values chosen in the folds |",
         "|---|---|---|---|---|---|---|---|---|",
@@ -984,6 +999,12 @@ def _parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
     )
     p.add_argument("--markdown", type=Path, default=None, help="also write the report here")
     p.add_argument(
+        "--kind",
+        choices=("generic", "handheld", "chair", "wheeled"),
+        default=None,
+        help="[vehicle] kind of every run (default: sinsd's, generic); BROAD is hand-held",
+    )
+    p.add_argument(
         "--jobs", type=int, default=2, help="parallel sinsd replays (default: %(default)s)"
     )
     args = p.parse_args(argv)
@@ -1014,7 +1035,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     workdir = args.workdir.resolve()
     workdir.mkdir(parents=True, exist_ok=True)
     runner = Runner(correction, workdir, args.jobs)
-    study = run_study(paths, args.params, runner, groups)
+    study = run_study(paths, args.params, runner, groups, kind=args.kind)
     lines, changed = provenance(runner, head_at_start)
     if changed:
         print(f"warning: changed during the run: {', '.join(changed)}", file=sys.stderr)
