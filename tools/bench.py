@@ -8,7 +8,9 @@
 * numba's start in a fresh process (its import and the kernels, compiled into an empty
   cache, then loaded from it), when numba is installed;
 * replay throughput, whole process included: ``sinsd replay`` over a sensor CSV of the
-  run against a script running ``ahrs``' EKF over the same CSV (read with ``csv``);
+  run against a script running ``ahrs``' EKF over the same CSV (read with ``csv``), and
+  ``sinsd replay`` of the same samples as an MCAP recording (raw IMU and field messages,
+  zstd, as ``[record]`` writes them); reading alone (in process), per row or sample;
 * with ``--daemon-s S``: ``tools/bench_daemon.py`` at 2000 Hz IMU and 146 Hz field (the
   RM3100's continuous-mode step nearest 150 Hz at its default cycle count) for S
   seconds (missed samples, edge → subscriber latency, CPU, resident memory).
@@ -34,7 +36,7 @@ from pathlib import Path
 
 import numpy as np
 
-from sinsd import config
+from sinsd import config, mcapfile
 from sinsd.conventions import G0_M_S2
 from sinsd.nav import kernels as nav_kernels
 from sinsd.nav.navigator import Navigator
@@ -201,20 +203,35 @@ def bench_kernel_start(tmp: Path) -> dict[str, str]:
 
 
 def bench_replay(
-    t_ns, omega, f, mag, rate_hz, divider, tmp: Path, kernels: tuple[str, ...]
+    t_ns, omega, f, mag, rate_hz, divider, tmp: Path, kernels: tuple[str, ...], repeat: int = 3
 ) -> dict[str, float]:
     """µs per IMU sample, whole process, for `sinsd replay` (with each strapdown kernel
-    given) and an ahrs EKF script."""
+    given, of the CSV and of the MCAP) and an ahrs EKF script: the best of ``repeat``
+    interleaved rounds."""
     csv_path = tmp / "run.csv"
     with open(csv_path, "w", encoding="utf-8", newline="") as fh:
         w = SensorCsvWriter(fh)
         for k, t in enumerate(t_ns):
             w.write(int(t), omega[k], f[k], mag[k] if k % divider == 0 else None)
+    mcap_path = tmp / "run.mcap"
+    w = mcapfile.McapWriter(mcap_path, nav_frame="enu", view=None, metadata={},
+                            compression=config.RecordConfig().compression,
+                            flush_period_s=config.RecordConfig().flush_period_s)  # fmt: skip
+    for k, t in enumerate(t_ns):
+        if k % divider == 0:
+            w.mag_raw(k // divider, int(t), int(t), 0, mag[k])
+        w.imu_raw(k, int(t), int(t), omega[k], f[k], 25.0, 0)
+    w.close()
     n = len(t_ns)
     out = {}
     t0 = time.perf_counter()
     rows = sum(1 for _ in read_sensor_csv(csv_path))
     out["reading the sensor CSV (in process), per row"] = (time.perf_counter() - t0) / rows * 1e6
+    t0 = time.perf_counter()
+    rows = sum(1 for _ in mcapfile.read(mcap_path).samples())
+    out["reading the MCAP recording (in process), per sample"] = (
+        (time.perf_counter() - t0) / rows * 1e6
+    )
     runs = []
     for kernel in kernels:
         cfg = tmp / f"{kernel}.toml"
@@ -222,15 +239,26 @@ def bench_replay(
         runs.append((f"sinsd replay ({_KERNEL_NAMES[kernel]})",
                      [sys.executable, "-m", "sinsd", "replay", str(csv_path), "--config",
                       str(cfg), "--out", os.devnull]))  # fmt: skip
+        runs.append((f"sinsd replay of the MCAP ({_KERNEL_NAMES[kernel]})",
+                     [sys.executable, "-m", "sinsd", "replay", str(mcap_path), "--config",
+                      str(cfg), "--out", os.devnull]))  # fmt: skip
     runs.append(("ahrs EKF (script)",
                  [sys.executable, "-c", _AHRS_REPLAY, str(csv_path), str(rate_hz)]))  # fmt: skip
-    for name, cmd in runs:
-        t0 = time.perf_counter()
-        proc = subprocess.run(cmd, capture_output=True, text=True)
-        if proc.returncode != 0:
-            print(f"bench: {name} failed: {proc.stderr.strip()[-500:]}", file=sys.stderr)
-            continue
-        out[name] = (time.perf_counter() - t0) / n * 1e6
+    # Rounds of every run in turn, each run's best round kept: this machine's speed drifts
+    # over minutes, and the least disturbed round is the one that compares.
+    failed: set[str] = set()
+    for _ in range(repeat):
+        for name, cmd in runs:
+            if name in failed:
+                continue
+            t0 = time.perf_counter()
+            proc = subprocess.run(cmd, capture_output=True, text=True)
+            if proc.returncode != 0:
+                print(f"bench: {name} failed: {proc.stderr.strip()[-500:]}", file=sys.stderr)
+                failed.add(name)
+                continue
+            us = (time.perf_counter() - t0) / n * 1e6
+            out[name] = min(us, out.get(name, math.inf))
     return out
 
 
@@ -239,6 +267,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--rate-hz", type=float, default=2000.0)
     ap.add_argument("--duration-s", type=float, default=20.0)
     ap.add_argument("--mag-divider", type=int, default=13, help="IMU samples per field sample")
+    ap.add_argument("--repeat", type=int, default=3,
+                    help="rounds of the replays, each one's best kept")  # fmt: skip
     ap.add_argument("--daemon-s", type=float, default=0.0,
                     help="also run the daemon benchmark this long (0: not)")  # fmt: skip
     args = ap.parse_args(argv)
@@ -265,8 +295,10 @@ def main(argv: list[str] | None = None) -> int:
         print(f"\nsinsd navigator ({_KERNEL_NAMES[kernel]}): {a:.3f} array allocations per step")
     print()
     with tempfile.TemporaryDirectory() as tmp:
-        rep = bench_replay(t_ns, omega, f, mag, args.rate_hz, args.mag_divider, Path(tmp), kernels)
-    print("## replay, whole process, µs per IMU sample\n")
+        rep = bench_replay(
+            t_ns, omega, f, mag, args.rate_hz, args.mag_divider, Path(tmp), kernels, args.repeat
+        )
+    print(f"## replay, whole process, µs per IMU sample (best of {args.repeat} rounds)\n")
     print("| | µs/sample |")
     print("|---|---|")
     for name, us in rep.items():
