@@ -167,6 +167,21 @@ def _config_from(text: str, where: str) -> Config:
         doc = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"{where}: {exc}") from None
+    eskf = doc.get("eskf")
+    if isinstance(eskf, dict) and eskf.get("kernel") == "numba":
+        from sinsd.nav import kernels
+
+        compiled, why = kernels.compiled()
+        if compiled is None:
+            # The robot had numba, this machine has not: the Python path gives the same
+            # numbers (to rounding), so the recording still replays as it ran.
+            eskf["kernel"] = "auto"
+            log.warning(
+                '%s: [eskf] kernel = "numba" cannot run here (%s); replayed with "auto", '
+                "the same filter in Python",
+                where,
+                why,
+            )
     return config.from_mapping(doc, where)
 
 

@@ -412,6 +412,39 @@ def test_a_recording_without_configuration_needs_config(tmp_path, capsys) -> Non
     assert main(["replay", str(path), "--config", str(CONFIG), "--out", os.devnull]) == 0
 
 
+def test_a_recording_made_with_numba_replays_where_numba_cannot_run(
+    tmp_path, monkeypatch, caplog
+) -> None:
+    from sinsd.nav import kernels
+
+    if kernels.compiled()[0] is None:
+        pytest.skip(f"records with kernel = numba, which cannot run here: {kernels.compiled()[1]}")
+    path = tmp_path / "numba.mcap"
+    cfg = config.override(config.load(CONFIG), "eskf.kernel", "numba", Path.cwd())
+    sink = RecorderSink(
+        RecordConfig(path=str(path), **WRITER), cfg, prefix="sinsd/test",
+        imu_period_s=PERIOD_S, calibration_source="test",
+    )  # fmt: skip
+    got = Collect()
+    Pipeline(Navigator(cfg.navigation), Fanout(got, sink), imu_period_s=PERIOD_S).feed(
+        read_sensor_samples(SENSORS)
+    )
+    sink.close()
+    monkeypatch.setattr(kernels, "compiled", lambda: (None, "numba is not installed"))
+    with caplog.at_level("WARNING", logger="sinsd"):
+        rec = mcapfile.read(path)
+        replayed = recorded_config(rec)
+    assert replayed.navigation.eskf.kernel == "auto"
+    assert "cannot run here (numba is not installed)" in caplog.text
+    again = Collect()
+    pipeline = Pipeline(Navigator(replayed.navigation), again, imu_period_s=PERIOD_S)
+    feed(pipeline, rec)
+    assert len(again.solutions) == len(got.solutions)
+    for a, b in zip(again.solutions, got.solutions, strict=True):
+        np.testing.assert_allclose(a.q_nb, b.q_nb, atol=1e-9)
+        np.testing.assert_allclose(a.p_n_m, b.p_n_m, atol=1e-6)
+
+
 def test_the_recorded_configuration_is_portable(recorded) -> None:
     """No calibration path of the robot: the values travel in sinsd.calibration."""
     rec = mcapfile.read(recorded[0])
