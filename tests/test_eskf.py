@@ -939,3 +939,50 @@ def test_the_compiled_propagation_is_the_numpy_one():
         out[k] = (f._Phi.copy(), f.P.copy())
     np.testing.assert_allclose(out["numba"][0], out["python"][0], rtol=1e-12, atol=1e-15)
     np.testing.assert_allclose(out["numba"][1], out["python"][1], rtol=1e-9, atol=1e-15)
+
+
+def _turned_field(turn_deg: float, t0_s: float, t1_s: float, relearn_s: float = 20.0):
+    """A body turning about up now and then while the field's direction turns by
+    ``turn_deg`` about up from ``t0_s`` to ``t1_s`` (a magnet nearby: norm and dip
+    unchanged, so only its heading can tell). Heading error (°, about up) per sample
+    of the eskf, and its counters."""
+    turned = Rotation.from_rotvec([0.0, 0.0, math.radians(turn_deg)]).apply(synthetic.M_N_UT)
+
+    def extra(t: float) -> np.ndarray:
+        ramp = min(max((t - t0_s) / 0.5, 0.0), 1.0) * min(max((t1_s - t) / 0.5, 0.0), 1.0)
+        return ramp * (turned - synthetic.M_N_UT)
+
+    seg = [(4.0, [0, 0, 0.4]), (6.0, [0, 0, 0]), (4.0, [0, 0, -0.4]), (6.0, [0, 0, 0])] * 4
+    s = synthetic.rotating(200, 3.0, seg, m_extra_n=extra, **NOISE)
+    nav = Navigator(
+        NavigatorParams(filter="eskf", eskf=EskfParams(gravity_m_s2=G, mag_relearn_s=relearn_s))
+    )
+    q, _ = synthetic.run(nav, s)
+    e = (
+        Rotation.from_quat(q, scalar_first=True)
+        * Rotation.from_quat(s.q_nb, scalar_first=True).inv()
+    )
+    return np.degrees(e.as_rotvec()[:, 2]), nav.ins.counters
+
+
+def test_a_field_turned_by_a_magnet_does_not_turn_the_heading():
+    """Norm and dip pass, the direction does not: the gyro's heading, known to a fraction
+    of a degree, contradicts a field turned 30° for 12 s, which is not used (tested against
+    the field's own heading spread, not the per-sample share the update gives it, which
+    would let it turn the heading all the way)."""
+    err, c = _turned_field(30.0, 20.0, 32.0)
+    k0, k1 = 20 * 200, 40 * 200
+    assert np.abs(err[k0:k1]).max() < 4.0
+    assert np.abs(err[-200:]).max() < 1.0
+    assert c.mag_misdirected > 0.8 * 12 * 200
+    assert c.mag_heading_relearned == 0
+
+
+def test_a_field_turned_for_good_is_believed_after_the_relearning_time():
+    """A turn that lasts (a heading learnt in a disturbed field, a mounting that moved)
+    is believed over the gyro once it has held ``mag_relearn_s``: then the heading
+    follows the field within seconds."""
+    err, c = _turned_field(30.0, 20.0, 1e9, relearn_s=10.0)
+    assert np.abs(err[25 * 200 : 30 * 200]).max() < 4.0  # held at first
+    assert c.mag_heading_relearned >= 1
+    np.testing.assert_allclose(np.abs(err[45 * 200 :]), 30.0, atol=2.0)  # the field's way

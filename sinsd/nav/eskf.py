@@ -450,6 +450,10 @@ class EskfCounters:
     mag_downweighted: int = 0
     mag_disturbed: int = 0
     mag_relearned: int = 0
+    mag_misdirected: int = 0
+    """Field samples whose heading the filter's own contradicted (not used)."""
+    mag_heading_relearned: int = 0
+    """Times a misdirected field held long enough to be believed over the gyro."""
     zupt: int = 0
     rest_refused: int = 0
     """Samples of a proposed rest that the filter's velocity contradicted."""
@@ -516,6 +520,8 @@ class ErrorStateFilter:
         self._cand_norm = 0.0
         self._cand_dip = 0.0
         self._cand_s = 0.0
+        self._head_cand_y = 0.0
+        self._head_cand_s = 0.0
         self._relearn_field = False
         self._t_mag_prev_ns = -1
         self._dyn2 = 0.0
@@ -690,7 +696,7 @@ class ErrorStateFilter:
         self.mag_dip_ref = mag_dip_rad
         self._ref_var = 0.0  # the alignment's mean of many samples
         self.mag_r_white = mag_var / 3.0
-        self._cand_s = 0.0
+        self._cand_s = self._head_cand_s = 0.0
         self._t_mag_prev_ns = -1
         # The rest's mean specific force (noise of a mean) ties tilt to the bias: one
         # gravity update at rest puts the correlation into P that the first motion
@@ -1177,15 +1183,54 @@ class ErrorStateFilter:
             np.matmul(P[TH, TH], h_t, out=self._h3)
             tilt_part = _dot(h_t, self._h3)
             u.H[0, TH] = up
-        u.R[0, 0] = (
-            self.mag_r_white / (m_h * m_h)
-            + _colored(p.mag_heading_sigma_rad**2, p.mag_tau_s, dt_s)
-            + tilt_part
-        )
+        white = self.mag_r_white / (m_h * m_h) + tilt_part
+        if not self._heading_consistent(u, white, dt_s, m_n, m_up, m_h):
+            c.mag_misdirected += 1
+            return -1
+        u.R[0, 0] = white + _colored(p.mag_heading_sigma_rad**2, p.mag_tau_s, dt_s)
         ok = self._update(u, self._gate[1])
         c.mag_used += ok
         c.mag_downweighted += not ok
         return 1 if ok else 0
+
+    def _heading_consistent(
+        self, u: _Meas, white: float, dt_s: float, m_n: np.ndarray, m_up: float, m_h: float
+    ) -> bool:
+        """Whether the field's heading innovation ``u.y`` (model in ``u``) lies within its
+        spread: the filter's heading variance, the field's white noise (``white``) and
+        its undisturbed heading error itself, not the per-sample share of it that the
+        update takes (that share, σ²·2τ/dt, would pass a field turned by any angle).
+
+        A field whose norm and dip pass but whose direction the gyro contradicts has a
+        disturbance (a magnet, steel nearby) and is not used. One that stays offset by
+        the same angle for ``mag_relearn_s`` is believed over the gyro: the heading's
+        variance widens to the offset and the field corrects it (a heading learnt in a
+        disturbed field, at the alignment, is not kept for ever)."""
+        p = self.params
+        h = u.H[0, TH]
+        np.matmul(self.P[TH, TH], h, out=self._h3)
+        spread = _dot(h, self._h3) + white + p.mag_heading_sigma_rad**2
+        y = float(u.y[0])
+        if y * y <= self._gate[1] * spread:
+            self._head_cand_s = 0.0
+            return True
+        # A misdirected field: is it the same offset as before (within the field's own
+        # heading spread), and for how long?
+        d = y - self._head_cand_y
+        if self._head_cand_s <= 0.0 or d * d > self._gate[1] * p.mag_heading_sigma_rad**2:
+            self._head_cand_y, self._head_cand_s = y, 1e-9
+            return False
+        self._head_cand_y += min(dt_s / p.mag_tau_s, 1.0) * d
+        self._head_cand_s += dt_s
+        if self._head_cand_s < p.mag_relearn_s:
+            return False
+        self._head_cand_s = 0.0
+        self.counters.mag_heading_relearned += 1
+        self._widen_heading(m_n, m_up, m_h)
+        self.heading_model(m_n, m_up, m_h, u)
+        if not p.mag_tilt:
+            u.H[0, TH] = self.up_n
+        return True
 
     def _set_reference(self, norm: float, dip: float) -> None:
         """A new field reference (norm µT, dip rad) known to one sample's spread."""
