@@ -941,11 +941,18 @@ def test_the_compiled_propagation_is_the_numpy_one():
     np.testing.assert_allclose(out["numba"][1], out["python"][1], rtol=1e-9, atol=1e-15)
 
 
-def _turned_field(turn_deg: float, t0_s: float, t1_s: float, relearn_s: float = 20.0):
+def _turned_field(
+    turn_deg: float,
+    t0_s: float,
+    t1_s: float,
+    relearn_s: float = 20.0,
+    mag_gap_s: tuple[float, float] | None = None,
+    **eskf,
+):
     """A body turning about up now and then while the field's direction turns by
     ``turn_deg`` about up from ``t0_s`` to ``t1_s`` (a magnet nearby: norm and dip
-    unchanged, so only its heading can tell). Heading error (°, about up) per sample
-    of the eskf, and its counters."""
+    unchanged, so only its heading can tell); no field samples within ``mag_gap_s``.
+    Heading error (°, about up, wrapped) per sample of the eskf, and its counters."""
     turned = Rotation.from_rotvec([0.0, 0.0, math.radians(turn_deg)]).apply(synthetic.M_N_UT)
 
     def extra(t: float) -> np.ndarray:
@@ -954,10 +961,14 @@ def _turned_field(turn_deg: float, t0_s: float, t1_s: float, relearn_s: float = 
 
     seg = [(4.0, [0, 0, 0.4]), (6.0, [0, 0, 0]), (4.0, [0, 0, -0.4]), (6.0, [0, 0, 0])] * 4
     s = synthetic.rotating(200, 3.0, seg, m_extra_n=extra, **NOISE)
-    nav = Navigator(
-        NavigatorParams(filter="eskf", eskf=EskfParams(gravity_m_s2=G, mag_relearn_s=relearn_s))
-    )
-    q, _ = synthetic.run(nav, s)
+    params = EskfParams(gravity_m_s2=G, mag_relearn_s=relearn_s, **eskf)
+    nav = Navigator(NavigatorParams(filter="eskf", eskf=params))
+    q = np.zeros((len(s.t_ns), 4))
+    for k in range(len(s.t_ns)):
+        t = k / 200.0
+        if mag_gap_s is None or not mag_gap_s[0] <= t < mag_gap_s[1]:
+            nav.push_mag(synthetic.mag_sample(s, k))
+        q[k] = nav.step_imu(synthetic.imu_sample(s, k)).q_nb
     e = (
         Rotation.from_quat(q, scalar_first=True)
         * Rotation.from_quat(s.q_nb, scalar_first=True).inv()
@@ -978,11 +989,50 @@ def test_a_field_turned_by_a_magnet_does_not_turn_the_heading():
     assert c.mag_heading_relearned == 0
 
 
-def test_a_field_turned_for_good_is_believed_after_the_relearning_time():
+@pytest.mark.parametrize("turn_deg", [30.0, 180.0])
+def test_a_field_turned_for_good_is_believed_after_the_relearning_time(turn_deg):
     """A turn that lasts (a heading learnt in a disturbed field, a mounting that moved)
     is believed over the gyro once it has held ``mag_relearn_s``: then the heading
-    follows the field within seconds."""
-    err, c = _turned_field(30.0, 20.0, 1e9, relearn_s=10.0)
+    follows the field within seconds. Half a turn too (the offset is an angle)."""
+    err, c = _turned_field(turn_deg, 20.0, 1e9, relearn_s=10.0)
     assert np.abs(err[25 * 200 : 30 * 200]).max() < 4.0  # held at first
     assert c.mag_heading_relearned >= 1
-    np.testing.assert_allclose(np.abs(err[45 * 200 :]), 30.0, atol=2.0)  # the field's way
+    follows = np.abs(np.remainder(np.abs(err[34 * 200 :]) - turn_deg + 180.0, 360.0) - 180.0)
+    assert follows.max() < 2.0  # the field's way
+
+
+def test_a_gap_in_the_field_is_not_a_disturbance_that_held():
+    """Samples missing for longer than the relearning time (a magnetometer that stopped)
+    do not count as the disturbance holding: the first sample after the gap is not
+    believed on its own."""
+    err, c = _turned_field(30.0, 20.0, 1e9, relearn_s=10.0, mag_gap_s=(21.5, 45.0))
+    assert np.abs(err[45 * 200 : 52 * 200]).max() < 4.0
+    assert c.mag_heading_relearned >= 1
+    assert np.abs(np.abs(err[-200:]) - 30.0).max() < 2.0
+
+
+@pytest.mark.parametrize("mag_tilt", [True, False])
+def test_a_misdirected_field_and_its_relearning_create_no_arrays(mag_tilt):
+    from alloc_counter import count_array_allocations
+
+    turned = Rotation.from_rotvec([0.0, 0.0, math.radians(30.0)]).apply(synthetic.M_N_UT)
+
+    def extra(t: float) -> np.ndarray:
+        return min(max((t - 8.0) / 0.5, 0.0), 1.0) * (turned - synthetic.M_N_UT)
+
+    s = synthetic.rotating(200, 3.0, [(4.0, [0, 0, 0.4]), (6.0, [0, 0, 0])] * 2,
+                           m_extra_n=extra, **NOISE)  # fmt: skip
+    params = EskfParams(gravity_m_s2=G, mag_relearn_s=3.0, mag_tilt=mag_tilt)
+    nav = Navigator(NavigatorParams(filter="eskf", eskf=params))
+    rows = [(synthetic.imu_sample(s, k), synthetic.mag_sample(s, k)) for k in range(len(s.t_ns))]
+    for imu, mag in rows[:1200]:
+        nav.push_mag(mag)
+        nav.step_imu(imu)
+    assert nav.aligned
+    with count_array_allocations() as c:
+        for imu, mag in rows[1200:]:
+            nav.push_mag(mag)
+            nav.step_imu(imu)
+    assert nav.ins.counters.mag_misdirected > 0
+    assert nav.ins.counters.mag_heading_relearned >= 1
+    assert c.count == 0

@@ -23,7 +23,8 @@ state and a reset of δx:
   accelerometer per second does not depend on the IMU rate;
 - field heading: the angle between the horizontal projection of ``C m_b`` and the
   reference direction, H = [u_nᵀ/|u_n| 0 …]; a disturbed field (norm and dip against
-  a reference learned online, χ² test) is not used, a lasting change is re-learned;
+  a reference learned online, or a heading the filter's own contradicts: χ² tests) is
+  not used, a lasting change is re-learned;
 - rest (from ``nav.stationary``) confirmed by the zero-velocity innovation's χ² test,
   then zero velocity and zero angular rate as measurements, each worth its step's
   share of the rest's correlation time;
@@ -32,7 +33,9 @@ state and a reset of δx:
 
 Every innovation gets a χ² test at ``gate_probability``; a failed one is not thrown
 away but down-weighted (R scaled until it passes), so no sensor is shut out for
-long while it still carries information. Nothing is allocated per step. The
+long while it still carries information. Only the field is not used when it fails
+(its norm, dip or heading disturbed), and then for no longer than ``mag_relearn_s``
+of a disturbance consistent with itself. Nothing is allocated per step. The
 per-sample integration, the propagation and the updates run in Python floats and
 numpy or, where numba is installed, compiled (``nav.kernels``: the same numbers to
 rounding; ``kernel``).
@@ -240,7 +243,7 @@ class EskfParams:
         unit="s",
         gt=0,
         doc="a disturbed field that stays consistent with itself this long becomes the "
-        "new reference",
+        "new reference (norm and dip), or is believed over the gyro (its heading)",
     )
     mag_tilt: bool = param(
         True,
@@ -1123,7 +1126,8 @@ class ErrorStateFilter:
     def update_mag(self, t_ns: int, m_b: np.ndarray) -> int:
         """A field sample (body axes, µT, at this step's time) as a heading measurement.
 
-        Returns 1 used, 0 down-weighted, −1 not used (disturbed, or the first sample)."""
+        Returns 1 used, 0 down-weighted, −1 not used (norm, dip or heading disturbed, or
+        the first sample)."""
         p, c = self.params, self.counters
         dt_s = (t_ns - self._t_mag_prev_ns) * 1e-9 if self._t_mag_prev_ns >= 0 else 0.0
         self._t_mag_prev_ns = t_ns
@@ -1215,19 +1219,24 @@ class ErrorStateFilter:
             self._head_cand_s = 0.0
             return True
         # A misdirected field: is it the same offset as before (within the field's own
-        # heading spread), and for how long?
-        d = y - self._head_cand_y
-        if self._head_cand_s <= 0.0 or d * d > self._gate[1] * p.mag_heading_sigma_rad**2:
+        # heading spread), held without a gap in its samples, and for how long?
+        d = math.remainder(y - self._head_cand_y, math.tau)
+        if (
+            self._head_cand_s <= 0.0
+            or dt_s > p.mag_tau_s
+            or d * d > self._gate[1] * (p.mag_heading_sigma_rad**2 + white)
+        ):
             self._head_cand_y, self._head_cand_s = y, 1e-9
             return False
-        self._head_cand_y += min(dt_s / p.mag_tau_s, 1.0) * d
+        self._head_cand_y = math.remainder(
+            self._head_cand_y + min(dt_s / p.mag_tau_s, 1.0) * d, math.tau
+        )
         self._head_cand_s += dt_s
         if self._head_cand_s < p.mag_relearn_s:
             return False
         self._head_cand_s = 0.0
         self.counters.mag_heading_relearned += 1
-        self._widen_heading(m_n, m_up, m_h)
-        self.heading_model(m_n, m_up, m_h, u)
+        self._widen_heading(m_n, m_up, m_h)  # (which models the heading into u again)
         if not p.mag_tilt:
             u.H[0, TH] = self.up_n
         return True
@@ -1236,7 +1245,7 @@ class ErrorStateFilter:
         """A new field reference (norm µT, dip rad) known to one sample's spread."""
         self.mag_norm_ref, self.mag_dip_ref = norm, dip
         self._ref_var = 1.0
-        self._cand_s = 0.0
+        self._cand_s = self._head_cand_s = 0.0
 
     def _widen_heading(self, m_n: np.ndarray, m_up: float, m_h: float) -> None:
         """Heading variance (about up) raised to the field's heading innovation squared
@@ -1250,7 +1259,8 @@ class ErrorStateFilter:
         extra = y * y - _dot(self._v_b, up)
         if extra > 0.0:
             np.multiply.outer(up, up, out=self._sk)
-            self._sk *= extra
+            self._k[()] = extra
+            np.multiply(self._sk, self._k, out=self._sk)
             self.P[TH, TH] += self._sk
             self._excess_P_stale = True
 
@@ -1297,7 +1307,8 @@ class ErrorStateFilter:
     def _candidate(self, norm: float, dip: float, dt_s: float, s_n2: float, s_d2: float) -> None:
         """Track a disturbed field; adopt it as the reference once it has held long enough."""
         p = self.params
-        if self._cand_s <= 0.0:
+        if self._cand_s <= 0.0 or dt_s > p.mag_tau_s:
+            # (after a gap in the field's samples the disturbance is not known to have held)
             self._cand_norm, self._cand_dip, self._cand_s = norm, dip, 1e-9
             return
         d2 = (norm - self._cand_norm) ** 2 / s_n2 + (dip - self._cand_dip) ** 2 / s_d2
