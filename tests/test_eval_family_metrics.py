@@ -175,3 +175,18 @@ def test_a_zero_velocity_begun_while_the_truth_moves_is_a_false_rest():
     out.flags[:] = int(NavFlags.ALIGNED)
     run.v_n_m_s[:, 0] = 1.0
     assert eval_family.metrics(run, out)["false_rests"] == 0
+
+
+def test_a_stand_of_the_truth_without_a_zero_velocity_is_a_missed_rest():
+    """The truth stands for 3 s and 0.5 s inside a 1 m/s run: with no zero velocity the
+    long stand is a missed rest (the short one is too short to count); one zero-velocity
+    sample in it, and it is not."""
+    run, out = _synthetic(0.01, 0.01)
+    run.v_n_m_s[1000:1300] = 0.0  # 3 s at 100 Hz
+    run.v_n_m_s[2000:2050] = 0.0  # 0.5 s
+    run.v_n_m_s[3000:3200, 0] = 0.004  # creeping below a rest's 5 mm/s: a stand too
+    assert eval_family.metrics(run, out)["missed_rests"] == 2
+    out.flags[1200] |= int(NavFlags.ZUPT)
+    assert eval_family.metrics(run, out)["missed_rests"] == 1
+    run.v_n_m_s[:] = 0.0  # standing throughout, the zero velocity at 12 s is in it
+    assert eval_family.metrics(run, out)["missed_rests"] == 0

@@ -26,7 +26,11 @@ so the truth is taken relative to its position then):
   velocity variance (floored at 1 (mm/s)²; error-state filter only) and its median NEES
   (1.39 if consistent: a lower one is a pessimistic σ, which lets a false rest pass);
 * false rests: zero velocities the filter began while the truth moved faster than
-  ``FALSE_REST_SPEED_M_S`` (a glide or a slow turn taken for a stop);
+  ``FALSE_REST_SPEED_M_S`` (a glide or a slow turn taken for a stop); missed rests:
+  stretches of at least ``MISSED_REST_MIN_S`` where the truth stood (horizontal speed at
+  most ``MISSED_REST_SPEED_M_S``, rotating or not) and the filter applied no zero velocity
+  (a velocity wrong and sure of itself that refuses the stop, a sway the detector never
+  calls still);
 * whether and when the run aligned, and how much path the alignment swallowed.
 
 Summaries by vehicle kind (and over all runs) and by IMU rate give the median, the mean
@@ -73,6 +77,11 @@ VAR_FLOOR_M2_S2 = 1e-6
 FALSE_REST_SPEED_M_S = 0.03
 """A zero velocity begun while the true horizontal speed is above this is a false rest
 (six times the 5 mm/s the filter takes a rest's velocity to spread by)."""
+MISSED_REST_SPEED_M_S = 0.005
+"""The truth stands where its horizontal speed is at most this (a rest's 5 mm/s)."""
+MISSED_REST_MIN_S = 1.0
+"""A stand this long without a zero velocity is a missed rest (the detector needs a
+quarter of a second, the filter's tests a few steps more)."""
 
 METRICS: tuple[tuple[str, str, str | float], ...] = (
     # key, column title, which end is worse: "max", "min", or the consistent value (the
@@ -87,6 +96,7 @@ METRICS: tuple[tuple[str, str, str | float], ...] = (
     ("v_within_2sigma_pct", "velocity within 2σ, %", "min"),
     ("v_nees_median", "velocity NEES (median, 1.39 if consistent)", 2.0 * math.log(2.0)),
     ("false_rests", "false rests", "max"),
+    ("missed_rests", "missed rests", "max"),
 )
 
 
@@ -240,6 +250,7 @@ def metrics(run: FamilyRun, out: _Collect) -> dict[str, object]:
         "v_within_2sigma_pct": 100.0 * float(np.mean(d2v <= 4.0)) if has_v else nan,
         "v_nees_median": float(np.median(d2v)) if has_v else nan,
         "false_rests": false_rests(run, out, k0),
+        "missed_rests": missed_rests(run, out, k0),
         "align_end_s": float(run.t_s[k0]),
         "path_in_alignment_m": before,
     }
@@ -253,6 +264,21 @@ def false_rests(run: FamilyRun, out: _Collect, k0: int) -> int:
     begins = np.flatnonzero(z[1:] & ~z[:-1]) + 1
     speed = np.linalg.norm(run.v_n_m_s[k0:, :2][begins], axis=1)
     return int(np.sum(speed > FALSE_REST_SPEED_M_S))
+
+
+def missed_rests(run: FamilyRun, out: _Collect, k0: int) -> int:
+    """Stands of the truth after sample ``k0`` (horizontal speed at most
+    ``MISSED_REST_SPEED_M_S`` for ``MISSED_REST_MIN_S`` or longer) without one zero
+    velocity of the filter."""
+    stand = np.linalg.norm(run.v_n_m_s[k0:, :2], axis=1) <= MISSED_REST_SPEED_M_S
+    zupt = (out.flags[k0:] & int(NavFlags.ZUPT)) > 0
+    edges = np.flatnonzero(np.diff(np.concatenate(([0], stand.view(np.int8), [0]))))
+    t = run.t_s[k0:]
+    missed = 0
+    for a, b in zip(edges[::2], edges[1::2], strict=True):
+        if t[b - 1] - t[a] >= MISSED_REST_MIN_S and not zupt[a:b].any():
+            missed += 1
+    return missed
 
 
 def evaluate_seed(seed: int, config_path: str | None) -> dict[str, object]:
