@@ -238,22 +238,26 @@ def test_same_motion_at_any_rate_gives_the_same_attitude():
     assert max(finals) - min(finals) < 0.15
 
 
-def test_step_creates_no_arrays():
+def _arrays_created(nav: Navigator, s: synthetic.Stream, k0: int, k1: int, mag_every: int) -> int:
+    """Arrays ``nav`` creates over samples k0..k1 of ``s`` (a field sample every
+    ``mag_every``), after an alignment on the samples before k0."""
     from alloc_counter import count_array_allocations
 
-    s = _poses(200)
-    nav = _eskf()
-    rows = [(synthetic.imu_sample(s, k), synthetic.mag_sample(s, k)) for k in range(len(s.t_ns))]
-    for imu, mag in rows[:800]:
+    rows = [(synthetic.imu_sample(s, k), synthetic.mag_sample(s, k)) for k in range(k1)]
+    for imu, mag in rows[:k0]:
         nav.push_mag(mag)
         nav.step_imu(imu)
     assert nav.aligned
     with count_array_allocations() as c:
-        for i, (imu, mag) in enumerate(rows[800:2000]):
-            if i % 3 == 0:
+        for i, (imu, mag) in enumerate(rows[k0:]):
+            if i % mag_every == 0:
                 nav.push_mag(mag)
             nav.step_imu(imu)
-    assert c.count == 0
+    return c.count
+
+
+def test_step_creates_no_arrays():
+    assert _arrays_created(_eskf(), _poses(200), 800, 2000, mag_every=3) == 0
 
 
 # -- vehicle pseudo-measurements, on the pushed-chair stream of test_dead_reckoning -------
@@ -1013,8 +1017,6 @@ def test_a_gap_in_the_field_is_not_a_disturbance_that_held():
 
 @pytest.mark.parametrize("mag_tilt", [True, False])
 def test_a_misdirected_field_and_its_relearning_create_no_arrays(mag_tilt):
-    from alloc_counter import count_array_allocations
-
     turned = Rotation.from_rotvec([0.0, 0.0, math.radians(30.0)]).apply(synthetic.M_N_UT)
 
     def extra(t: float) -> np.ndarray:
@@ -1024,15 +1026,6 @@ def test_a_misdirected_field_and_its_relearning_create_no_arrays(mag_tilt):
                            m_extra_n=extra, **NOISE)  # fmt: skip
     params = EskfParams(gravity_m_s2=G, mag_relearn_s=3.0, mag_tilt=mag_tilt)
     nav = Navigator(NavigatorParams(filter="eskf", eskf=params))
-    rows = [(synthetic.imu_sample(s, k), synthetic.mag_sample(s, k)) for k in range(len(s.t_ns))]
-    for imu, mag in rows[:1200]:
-        nav.push_mag(mag)
-        nav.step_imu(imu)
-    assert nav.aligned
-    with count_array_allocations() as c:
-        for imu, mag in rows[1200:]:
-            nav.push_mag(mag)
-            nav.step_imu(imu)
+    assert _arrays_created(nav, s, 1200, len(s.t_ns), mag_every=1) == 0
     assert nav.ins.counters.mag_misdirected > 0
     assert nav.ins.counters.mag_heading_relearned >= 1
-    assert c.count == 0
