@@ -258,6 +258,9 @@ def _arrays_created(nav: Navigator, s: synthetic.Stream, k0: int, k1: int, mag_e
 
 def test_step_creates_no_arrays():
     assert _arrays_created(_eskf(), _poses(200), 800, 2000, mag_every=3) == 0
+    swaying = EskfParams(gravity_m_s2=G, rest_sway_max_rad=0.05, rest_sway_max_hz=5.0)
+    nav = Navigator(NavigatorParams(filter="eskf", eskf=swaying))
+    assert _arrays_created(nav, _poses(200), 800, 2000, mag_every=3) == 0
 
 
 # -- vehicle pseudo-measurements, on the pushed-chair stream of test_dead_reckoning -------
@@ -413,7 +416,7 @@ def test_a_sample_that_averages_its_period_is_integrated_at_its_middle():
 
 def test_a_chair_that_sways_at_a_stop_may_begin_a_rest_rotating():
     """A push, then a stop where the body sways: with ``rest_sway_max_rad`` (kind chair)
-    the stop is a rest; without it (wheeled) a rest must begin with a quiet gyro; and a
+    the stop is a rest; without it (generic) a rest must begin with a quiet gyro; and a
     turn beyond the sway (here a turn about the sensor after the push) does not begin
     one."""
 
@@ -433,6 +436,47 @@ def test_a_chair_that_sways_at_a_stop_may_begin_a_rest_rotating():
     assert share[2.0, True] > 0.8
     assert share[0.0, True] < 0.2
     assert share[2.0, False] < 0.2
+
+
+def _sine_sway(amplitude_deg: float, hz: float, seconds: float, rate_hz: float) -> list:
+    """A sinusoidal sway about body x (and half of it about y), one rate segment per
+    sample: ω = A·2πf·cos(2πft), zero net rotation over whole periods."""
+    w = math.radians(amplitude_deg) * 2.0 * math.pi * hz
+    t = np.arange(round(seconds * rate_hz)) / rate_hz
+    c = w * np.cos(2.0 * math.pi * hz * t)
+    return [(1.0 / rate_hz, [x, 0.5 * x, 0.0]) for x in c]
+
+
+@pytest.mark.parametrize("rate_hz", [100, 200, 1000, 2000])
+def test_a_robot_that_sways_where_it_stands_rests_unless_it_vibrates(rate_hz):
+    """A wheeled robot's stop with a slow sway (0.3° at 1.5 Hz) begins a rest rotating;
+    the same stop with a 25 Hz vibration in the gyro (2 °/s: a rolling wheel, a running
+    motor; the specific force as still as before) does not, with ``rest_sway_max_hz``
+    (5, kind wheeled), and does without it: the vibration is all that tells a smooth
+    roll from a sway, and the filter's velocity test is left to refuse what passes."""
+
+    def push(t):
+        a = 0.3 if 4.0 <= t < 5.0 else -0.3 if 5.0 <= t < 6.0 else 0.0
+        return np.array([a, 0.0, 0.0])
+
+    sway = _sine_sway(0.3, 1.5, 10.0, rate_hz)
+    share = {}
+    for vibrating in (False, True):
+        s = synthetic.rotating(rate_hz, 6.0, sway, f_extra_n=push, **NOISE)
+        t = (s.t_ns - s.t_ns[0]) * 1e-9
+        if vibrating:
+            # (from the stop on: at the alignment it would be the rest's noise)
+            s.omega_b[:, 0] += (t >= 6.0) * math.radians(2.0) * np.sin(2.0 * math.pi * 25.0 * t)
+        for hz in (5.0, None):
+            eskf = EskfParams(
+                gravity_m_s2=G, rest_sway_max_rad=math.radians(3.0), rest_sway_max_hz=hz
+            )
+            nav = Navigator(NavigatorParams(filter="eskf", eskf=eskf, align_max_s=3.0))
+            _, flags = synthetic.run(nav, s)
+            share[vibrating, hz] = float(np.mean(flags[t > 8.0] & NavFlags.ZUPT > 0))
+    assert share[False, 5.0] > 0.8
+    assert share[True, 5.0] < 0.2
+    assert share[True, None] > 0.8
 
 
 def _brake(rate_hz: float, excess_weight: float, seed: int) -> float:

@@ -290,6 +290,15 @@ class EskfParams:
         "sways where it stands; a turn goes beyond it); 0: it begins with a quiet gyro. "
         "Either way it goes on through rotation (a turn about the sensor)",
     )
+    rest_sway_max_hz: float | None = param(
+        None,
+        unit="Hz",
+        gt=0,
+        doc="a sway is slower than this: a rotating zero velocity begins only with no more "
+        "of the gyro's rate above it than the stationary detector's rest tolerance allows "
+        "of its noise (a rolling wheel, a running motor vibrate faster); unset: the rate's "
+        "frequency is not looked at",
+    )
     speed_sigma_m_s: float | None = param(
         None,
         unit="m/s",
@@ -341,6 +350,7 @@ VEHICLE_KEYS = (
     "mag_tilt",
     "rest_glide_max_s",
     "rest_sway_max_rad",
+    "rest_sway_max_hz",
     "acc_excess_weight",
     "acc_excess_max_s",
     "planar",
@@ -369,6 +379,8 @@ VEHICLE_KINDS: dict[str, dict[str, bool | float]] = {
         "acc_excess_weight": 1.0,
         "rest_glide_max_s": 600.0,
         "acc_rate_error": 0.01,
+        "rest_sway_max_rad": 3.0 * DEG,
+        "rest_sway_max_hz": 5.0,
     },
 }
 """What ``[vehicle] kind`` presets over the defaults (keys left unset): ``generic`` no
@@ -380,7 +392,10 @@ wheels that do not slip sideways (planar and non-holonomic, the IMU near the whe
 axle; its motion controller may hold a speed for minutes, so a long glide is no sign
 of a stop; its accelerations are smooth and leave little unmodelled: ``[eskf]
 acc_rate_error`` 0.01, the chip's scale factor and misalignment, where a hand's or a
-pusher's motion needs the default 0.1). Both vehicles' lasting horizontal
+pusher's motion needs the default 0.1; it may sway where it stands, so a rest may
+begin rotating within 3°, but only slowly: a rolling wheel's or a running motor's
+vibration, above ``rest_sway_max_hz`` 5 Hz, is what tells a smooth roll from a sway).
+Both vehicles' lasting horizontal
 accelerations weigh the gravity down; a kind may preset ``[eskf]`` keys too, and a
 value the file gives wins."""
 

@@ -199,6 +199,67 @@ class _Accumulator:
         return np.maximum(np.array(self.ss) / self.n - m * m, 0.0)
 
 
+class _Vibration:
+    """The gyro's rate above ``hz`` (rad/s): a second-order high pass (two first-order
+    stages, poles at ``hz`` at the nominal sample period, so that a sway a few times
+    slower leaves a few percent of its rate), its mean square averaged over ``window_s``
+    (first order: the same in seconds at every rate). A constant (the bias) does not pass.
+    After a gap or a missed sample it starts again and says nothing for ``window_s``."""
+
+    __slots__ = ("_a", "_a_w", "_age_s", "_dt_s", "_k", "_lp", "_ms", "_window_s", "gain")
+
+    def __init__(self, hz: float, window_s: float, dt_s: float) -> None:
+        self._a = 1.0 - math.exp(-2.0 * math.pi * hz * dt_s)
+        self._k = 1.0 - self._a
+        self._a_w = 1.0 - math.exp(-dt_s / window_s)
+        self._dt_s, self._window_s = dt_s, window_s
+        self.gain = self._noise_gain(self._a)
+        """What of a white rate noise's variance the high pass keeps."""
+        self._lp = [0.0] * 6
+        self._ms = 0.0
+        self._age_s = -1.0
+
+    @staticmethod
+    def _noise_gain(a: float) -> float:
+        """Σh² of the two stages (stage gain a), from their impulse response."""
+        k, y1, y2, total, x = 1.0 - a, 0.0, 0.0, 0.0, 1.0
+        for _ in range(max(64, int(40.0 / a))):
+            h = x - y1
+            y1 += a * h
+            h = k * h - y2
+            y2 += a * h
+            total += (k * h) ** 2
+            x = 0.0
+        return total
+
+    def update(self, omega: tuple[float, float, float], restart: bool) -> None:
+        """One gyro sample (rad/s); ``restart``: a gap or a missed sample before it."""
+        lp, a, k = self._lp, self._a, self._k
+        if restart or self._age_s < 0.0:
+            lp[0], lp[1], lp[2] = omega
+            lp[3] = lp[4] = lp[5] = 0.0
+            self._ms, self._age_s = -1.0, 0.0
+            return
+        hf = 0.0
+        for i in range(3):
+            x = omega[i] - lp[i]
+            lp[i] += a * x
+            x = k * x - lp[3 + i]
+            lp[3 + i] += a * x
+            x *= k
+            hf += x * x
+        self._ms = hf if self._ms < 0.0 else self._ms + self._a_w * (hf - self._ms)
+        self._age_s += self._dt_s
+
+    def quiet(self, noise_tol_rad_s: float) -> bool:
+        """Whether the mean square is within ``noise_tol_rad_s``² of white noise through
+        the high pass, after a window of samples since the start."""
+        return (
+            self._age_s >= self._window_s
+            and self._ms <= noise_tol_rad_s * noise_tol_rad_s * self.gain
+        )
+
+
 class Navigator:
     """Strapdown navigator for one IMU and one magnetometer."""
 
@@ -244,6 +305,8 @@ class Navigator:
         self._t_prev_ns = -1
         self._nominal_dt_s = 0.0
         self._zupt_prev = False
+        self._vibration: _Vibration | None = None
+        """The gyro's rate above ``rest_sway_max_hz`` (set at the alignment's end)."""
         self._relearn_mag_gates = False
         self._filter_flags = NavFlags.ALIGNED
         """What the error-state filter did at its last step (samples between its steps)."""
@@ -636,6 +699,11 @@ class Navigator:
             )
             self._ins_invalid = False
             self._zupt_prev = True
+            e = p.eskf
+            if e.rest_sway_max_rad > 0.0 and e.rest_sway_max_hz is not None:
+                self._vibration = _Vibration(
+                    e.rest_sway_max_hz, p.dead_reckoning.rest.window_s, self._nominal_dt_s
+                )
         # Observation noise: rest AC RMS² mapped to angles, floored (see ArticleEkfParams).
         e = p.ekf
         tilt_var = max(e.obs_tilt_sigma_rad**2, float(np.sum(f_var)) * (2.0 / 3.0) / (g * g))
@@ -784,6 +852,8 @@ class Navigator:
                 dr.rest.set_gyro_bias(ins.b_g)
                 self._det_bias_stale = False
             dr.detect(t_ns, self._omega_raw_b, self._f_raw_b)
+            if self._vibration is not None:
+                self._vibration.update(self._omega_raw_b, dt_s > p.max_gap_s or self._missed)
         ins.integrate(dt_s, self._omega_raw_b, self._f_raw_b)
         gap = dt_s > p.max_gap_s
         if not (gap or self._missed or ins.due()):
@@ -803,10 +873,9 @@ class Navigator:
         at_rest = False
         # A zero velocity begins where nothing moves (a quiet gyro too: a smooth cruise
         # is still to the accelerometer, never to a rolling wheel's gyro) and goes on
-        # through a sway or a turn about the sensor; the alignment ends at rest. A chair
+        # through a sway or a turn about the sensor; the alignment ends at rest. A vehicle
         # that sways where it stands may begin one rotating, within its sway.
-        sway = p.eskf.rest_sway_max_rad
-        begins = dr.at_rest or self._zupt_prev or (sway > 0.0 and dr.rest.swing_rad <= sway)
+        begins = dr.at_rest or self._zupt_prev or self._sway_begins()
         if not dr.rest.still or not begins:
             ins.rest_ended(dt_s)
         else:
@@ -847,6 +916,17 @@ class Navigator:
         sol.flags = NavFlags(flags)
         self._filter_flags = NavFlags(flags & ~_F_MISSED_INPUT)
         return sol
+
+    def _sway_begins(self) -> bool:
+        """Whether a zero velocity may begin while the gyro shows rotation: a sway, which
+        rocks the body within ``rest_sway_max_rad`` over the detector's window and
+        (``rest_sway_max_hz`` set) slowly: the gyro's rate above that frequency no more
+        than its rest noise allows (a rolling wheel or a running motor vibrates faster)."""
+        e, rest = self.params.eskf, self.dr.rest
+        if e.rest_sway_max_rad <= 0.0 or rest.swing_rad > e.rest_sway_max_rad:
+            return False
+        v = self._vibration
+        return v is None or v.quiet(rest.gyro_rest_tol_rad_s)
 
     def _take_mag(self, t_ns: int) -> bool:
         """Whether a field sample is due at this step: not older than the age limit (else
