@@ -244,6 +244,8 @@ def _bulk_block(lines: list[str], t_prev_ns: int) -> _Block | None:
         or _LONG_FRACTION.search("\n" + text)
     ):
         return None
+    if "\n\n" in "\n" + text:
+        return None  # a blank line (loadtxt would skip it, with a warning)
     text = text.replace(",,,", _EMPTY_GROUP)  # (an empty group is three empty fields)
     if ",," in text or ",\n" in text or text.endswith(","):
         return None  # a group with one or two fields empty
@@ -259,7 +261,14 @@ def _bulk_block(lines: list[str], t_prev_ns: int) -> _Block | None:
     if t_s.max() < _EXACT_T_S:
         t_ns = np.rint(t_s * 1e9).astype(np.int64)
     else:
-        t_ns = np.array([_seconds_to_ns(x[: x.index(",")], 0.0) for x in lines], np.int64)
+        # (its float where the text is not a plain decimal, as the row-by-row reader)
+        t_ns = np.array(
+            [
+                _seconds_to_ns(x[: x.index(",")], t)
+                for x, t in zip(lines, t_s.tolist(), strict=True)
+            ],
+            np.int64,
+        )
     if t_ns[0] < t_prev_ns or (t_ns[1:] < t_ns[:-1]).any():
         return None
     v = a[:, 1:]

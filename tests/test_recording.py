@@ -184,7 +184,7 @@ def _random_sensor_csv(path, n, seed, *, start_ns=1_000_000_000, period_ns=500_0
     return path
 
 
-@pytest.mark.parametrize("start_ns", [1_000_000_000, 3 * 86400 * 10**9 + 7])
+@pytest.mark.parametrize("start_ns", [1_000_000_000, 30 * 86400 * 10**9 + 7])
 def test_bulk_reader_gives_the_row_by_row_values(tmp_path, start_ns):
     # Several blocks of rows as sinsd writes them, before and after the uptime beyond
     # which times are converted from their text.
@@ -214,6 +214,24 @@ def test_bulk_reader_hands_unusual_rows_to_the_exact_reader(tmp_path, row):
     crlf = tmp_path / "crlf.csv"
     crlf.write_bytes(p.read_bytes().replace(b"\n", b"\r\n"))
     assert list(read_sensor_csv(crlf)) == _row_by_row(p)
+
+
+@pytest.mark.parametrize("t", ["3.0e6", "+3000000.5", "3000000", "3000000.25"])
+def test_bulk_reader_takes_late_times_in_any_form_as_the_exact_reader(tmp_path, t):
+    """Beyond 23 days of uptime times are converted from their text; one written as an
+    exponent or with a sign is the float's, as row by row, never 0."""
+    lines = [f"{3_000_001 + k * 0.0005:.9f},0.1,0.2,0.3,0,0,9.8,,," for k in range(100)]
+    p = write(tmp_path, f"{t},0.1,0.2,0.3,0,0,9.8,,,", *lines)  # (first: nothing before)
+    rows = list(read_sensor_csv(p))
+    assert rows == _row_by_row(p)
+    assert rows[0].t_ns == round(float(t) * 1e9)
+
+
+def test_bulk_reader_leaves_a_blank_line_to_the_exact_reader_quietly(tmp_path, recwarn):
+    p = write(tmp_path, "")  # (a block of blank lines only: loadtxt warns of no data)
+    with pytest.raises(RecordingError, match="empty line"):
+        list(read_sensor_csv(p))
+    assert not [w for w in recwarn if issubclass(w.category, UserWarning)]
 
 
 @pytest.mark.parametrize(
