@@ -355,7 +355,12 @@ def _chunk_messages(
 
     The messages are cut out here, one struct call each: the library reads a message
     field by field, which cost more than the navigator's step per IMU sample."""
-    stream, n = get_chunk_data_stream(chunk, validate_crc=True)
+    try:
+        stream, n = get_chunk_data_stream(chunk, validate_crc=True)
+    except McapError:
+        raise
+    except Exception as exc:  # (each decompressor raises its own: zstd, lz4)
+        raise McapError(f"a {chunk.compression} chunk does not decompress: {exc}") from None
     data = stream.read(n) if n else b""
     pos = 0
     while pos < n:

@@ -252,17 +252,30 @@ def test_messages_are_the_mcap_librarys_in_file_order(tmp_path, compression) -> 
     assert len({m[0] for m in oracle}) >= 3 and len(oracle) > 1000
 
 
-def test_a_corrupt_chunk_ends_the_reading_before_it(tmp_path) -> None:
+@pytest.mark.parametrize("compression", sorted(mcapfile.COMPRESSIONS))
+def test_a_corrupt_chunk_ends_the_reading_before_it(tmp_path, compression) -> None:
+    # Compressed, the flipped byte may break the decompression instead of the CRC: the
+    # reading ends there all the same, with what came before it.
     path = tmp_path / "c.mcap"
-    _record(path, compression="none", flush_period_s=0.3)
+    _record(path, compression=compression, flush_period_s=0.3)
+    from mcap.records import Chunk
+    from mcap.stream_reader import StreamReader
+
     data = bytearray(path.read_bytes())
     n_all = len(list(mcapfile.read(path).messages()))
-    data[len(data) // 2] ^= 0xFF  # inside a chunk: its CRC no longer matches
+    with open(path, "rb") as fh:
+        chunks = [
+            r.data for r in StreamReader(fh, emit_chunks=True).records if isinstance(r, Chunk)
+        ]
+    middle = chunks[len(chunks) // 2]
+    data[data.find(middle) + len(middle) // 2] ^= 0xFF  # inside the middle chunk
     bad = tmp_path / "bad.mcap"
     bad.write_bytes(bytes(data))
     rec = mcapfile.read(bad)
     n = len(list(rec.messages()))
-    assert "crc" in rec.truncated.lower()
+    assert rec.truncated
+    if compression == "none":
+        assert "crc" in rec.truncated.lower()
     assert 0.2 * n_all < n < 0.8 * n_all
 
 
