@@ -62,6 +62,7 @@ from sinsd import config
 from sinsd.conventions import G0_M_S2
 from sinsd.nav import quat
 from sinsd.nav.attitude_error import attitude_errors_rad
+from sinsd.nav.eskf import EskfParams
 from sinsd.nav.navigator import Navigator, NavigatorParams
 from sinsd.pipeline import Pipeline
 from sinsd.samples import ImuSample, MagSample, NavFlags, NavSolution
@@ -77,8 +78,9 @@ VAR_FLOOR_M2_S2 = 1e-6
 FALSE_REST_SPEED_M_S = 0.03
 """A zero velocity begun while the true horizontal speed is above this is a false rest
 (six times the 5 mm/s the filter takes a rest's velocity to spread by)."""
-MISSED_REST_SPEED_M_S = 0.005
-"""The truth stands where its horizontal speed is at most this (a rest's 5 mm/s)."""
+MISSED_REST_SPEED_M_S = EskfParams().zupt_sigma_m_s
+"""The truth stands where its horizontal speed is at most this (what the filter takes a
+rest's velocity to spread by)."""
 MISSED_REST_MIN_S = 1.0
 """A stand this long without a zero velocity is a missed rest (the detector needs a
 quarter of a second, the filter's tests a few steps more)."""

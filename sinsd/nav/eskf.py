@@ -362,13 +362,16 @@ VEHICLE_KEYS = (
 )
 """The filter's fields that describe the vehicle (the ``[vehicle]`` section)."""
 
+_SWAY_MAX_RAD = 3.0 * DEG
+"""How far a vehicle standing on its wheels or casters sways over the detector's window."""
+
 VEHICLE_KINDS: dict[str, dict[str, bool | float]] = {
     "generic": {},
     "handheld": {"speed_sigma_m_s": 0.5},
     "chair": {
         "planar": True,
         "mag_tilt": False,
-        "rest_sway_max_rad": 3.0 * DEG,
+        "rest_sway_max_rad": _SWAY_MAX_RAD,
         "acc_excess_weight": 1.0,
         "rest_glide_max_s": 10.0,
     },
@@ -379,7 +382,7 @@ VEHICLE_KINDS: dict[str, dict[str, bool | float]] = {
         "acc_excess_weight": 1.0,
         "rest_glide_max_s": 600.0,
         "acc_rate_error": 0.01,
-        "rest_sway_max_rad": 3.0 * DEG,
+        "rest_sway_max_rad": _SWAY_MAX_RAD,
         "rest_sway_max_hz": 5.0,
     },
 }

@@ -216,8 +216,10 @@ class _Vibration:
         self.gain = self._noise_gain(self._a)
         """What of a white rate noise's variance the high pass keeps."""
         self._lp = [0.0] * 6
-        self._ms = 0.0
+        self._ms = -1.0
+        """The mean square, rad²/s² (−1: none yet)."""
         self._age_s = -1.0
+        """Seconds since the high pass started (−1: not yet)."""
 
     @staticmethod
     def _noise_gain(a: float) -> float:
