@@ -272,6 +272,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--daemon-s", type=float, default=0.0,
                     help="also run the daemon benchmark this long (0: not)")  # fmt: skip
     args = ap.parse_args(argv)
+    if args.repeat < 1:
+        ap.error(f"--repeat must be at least 1, got {args.repeat}")
     t_ns, omega, f, mag = _run(args.rate_hz, args.duration_s)
     kernels = ("numba", "python") if nav_kernels.compiled()[0] is not None else ("python",)
     if len(kernels) == 1:

@@ -975,6 +975,8 @@ def parse_params(text: str) -> list[str]:
 
 
 def _parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
+    from sinsd.nav.eskf import VEHICLE_KINDS
+
     p = argparse.ArgumentParser(
         description="Leave-one-trial-out for sinsd's tuned attitude parameters on BROAD.",
     )
@@ -1000,7 +1002,7 @@ def _parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
     p.add_argument("--markdown", type=Path, default=None, help="also write the report here")
     p.add_argument(
         "--kind",
-        choices=("generic", "handheld", "chair", "wheeled"),
+        choices=tuple(VEHICLE_KINDS),
         default=None,
         help="[vehicle] kind of every run (default: sinsd's, generic); BROAD is hand-held",
     )
