@@ -12,6 +12,7 @@ import asyncio
 import itertools
 import select
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -431,6 +432,9 @@ def test_realtime_world_thread_id_is_known_while_it_runs() -> None:
     with sensors:
         tid = factory.world_thread_id
         assert isinstance(tid, int) and tid > 0  # open_sensors started it
+        slack = Path(f"/proc/{tid}/timerslack_ns")  # Linux ≥ 4.6 (any thread id)
+        if slack.exists():
+            assert slack.read_text().strip() == "1"  # its waits end on time, not 50 µs late
     assert factory.world_thread_id is None  # closed with the sensors
     sim_factory = SimFactory(SimConfig(scenario="static", duration_s=5.0), realtime=False)
     assert sim_factory.world_thread_id is None  # a simulated world has no thread

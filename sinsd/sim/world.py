@@ -43,11 +43,14 @@ counters against it. In real time the counts are also logged every 10 s.
 from __future__ import annotations
 
 import contextlib
+import ctypes
+import ctypes.util
 import dataclasses
 import logging
 import math
 import os
 import select
+import sys
 import threading
 import time
 from collections import deque
@@ -113,6 +116,10 @@ _KEEP_BLOCKS: Final = 2 + -(-2000 // _BLOCK_SAMPLES)
 _RT_RECHECK_S: Final = 0.02
 """Longest real-time sleep before the schedule is looked at again (a driver may reconfigure)."""
 _RT_JOIN_S: Final = 2.0
+_RT_PREPARE_S: Final = 100e-6
+"""How long before an output the real-time thread makes its inputs: after the drivers'
+read of the previous one, before its own time."""
+_PR_SET_TIMERSLACK: Final = 29
 
 COUNTER_JUMP_SAMPLES: Final = 3
 """Samples an injected ``counter_jump`` makes DATA_CNTR skip (it advances by 1 + this)."""
@@ -374,6 +381,16 @@ class SimDataReady:
 
     def __repr__(self) -> str:
         return f"SimDataReady({self.name}, seq={self._seq}, pending={len(self._pending)})"
+
+
+def _fine_timers() -> None:
+    """The calling thread's timed waits end on time, not up to 50 µs late (Linux timer
+    slack, a tenth of a 2 kHz period): the chips' outputs are due to the microsecond."""
+    if not sys.platform.startswith("linux"):
+        return
+    with contextlib.suppress(OSError, AttributeError):
+        libc = ctypes.CDLL(ctypes.util.find_library("c"), use_errno=True)
+        libc.prctl(_PR_SET_TIMERSLACK, ctypes.c_ulong(1), 0, 0, 0)
 
 
 # --- internal IMU sample stream -------------------------------------------------------------------
@@ -894,6 +911,9 @@ class World:
         phase_ns = int(np.random.default_rng(seeds[6]).uniform(0.0, period_ns))
         self._stream = _ImuStream(self, self.t0_ns + phase_ns, period_ns, self.imu_errors)
         self._imu_j = 0  # internal sample of the next output
+        self._imu_means: tuple[int, int, np.ndarray, np.ndarray] | None = None
+        """(last internal sample, samples, mean rate, mean specific force) of the next
+        output, made ahead in real time (see ``_realtime_loop``)."""
         self._imu_event_ns = self._edge_time(self._stream.time_ns(0))
         self._last_imu_edge_ns = -1
         self._mag_prepared_for: int | None = None  # chip time of the DRDY the field is set for
@@ -1129,7 +1149,11 @@ class World:
         if not self.realtime:
             self.clock._set(max(self.clock.now_ns(), t_edge))
         n = adis.dec_rate + 1
-        omega, f = self._stream.window_mean(self._imu_j - n + 1, self._imu_j)
+        ahead = self._imu_means
+        if ahead is not None and ahead[0] == self._imu_j and ahead[1] == n:
+            omega, f = ahead[2], ahead[3]
+        else:
+            omega, f = self._stream.window_mean(self._imu_j - n + 1, self._imu_j)
         adis.omega_s_rad_s = omega
         adis.f_s_m_s2 = f
         self.imu_outputs += 1
@@ -1149,6 +1173,16 @@ class World:
         self._imu_event_ns = max(
             self._edge_time(self._stream.time_ns(self._imu_j)), self._last_imu_edge_ns + 1
         )
+
+    def _prepare_imu(self) -> bool:
+        """Make the next output's inputs (its internal samples' means) ahead, so that its
+        edge waits for nothing but the tick; False if they are made already."""
+        j, n = self._imu_j, self.adis.dec_rate + 1
+        ahead = self._imu_means
+        if ahead is not None and ahead[0] == j and ahead[1] == n:
+            return False
+        self._imu_means = (j, n, *self._stream.window_mean(j - n + 1, j))
+        return True
 
     def _mag_event(self, t_ns: int) -> None:
         rm = self.rm3100
@@ -1180,6 +1214,7 @@ class World:
     # -- real time --
 
     def _realtime_loop(self) -> None:
+        _fine_timers()
         try:
             while not self._stop.is_set():
                 with self._lock:
@@ -1190,7 +1225,10 @@ class World:
                     # this thread's alone): inside it, the drivers' transfers would wait.
                     if self._stream.prefetch(self._imu_j + _BLOCK_SAMPLES // 2):
                         continue
-                    self._stop.wait(min(delay_s, _RT_RECHECK_S))
+                    if delay_s > _RT_PREPARE_S:
+                        self._stop.wait(min(delay_s - _RT_PREPARE_S, _RT_RECHECK_S))
+                    elif not self._prepare_imu():
+                        self._stop.wait(delay_s)
                     continue
                 with self._lock:
                     now = time.monotonic_ns()
