@@ -11,8 +11,8 @@ from __future__ import annotations
 import asyncio
 import itertools
 import select
+import sys
 import time
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -432,9 +432,8 @@ def test_realtime_world_thread_id_is_known_while_it_runs() -> None:
     with sensors:
         tid = factory.world_thread_id
         assert isinstance(tid, int) and tid > 0  # open_sensors started it
-        slack = Path(f"/proc/{tid}/timerslack_ns")  # Linux ≥ 4.6 (any thread id)
-        if slack.exists():
-            assert slack.read_text().strip() == "1"  # its waits end on time, not 50 µs late
+        if sys.platform.startswith("linux"):  # its waits end on time, not 50 µs late
+            assert factory.world.timer_slack_ns == 1
     assert factory.world_thread_id is None  # closed with the sensors
     sim_factory = SimFactory(SimConfig(scenario="static", duration_s=5.0), realtime=False)
     assert sim_factory.world_thread_id is None  # a simulated world has no thread

@@ -44,7 +44,6 @@ from __future__ import annotations
 
 import contextlib
 import ctypes
-import ctypes.util
 import dataclasses
 import logging
 import math
@@ -120,6 +119,7 @@ _RT_PREPARE_S: Final = 100e-6
 """How long before an output the real-time thread makes its inputs: after the drivers'
 read of the previous one, before its own time."""
 _PR_SET_TIMERSLACK: Final = 29
+_PR_GET_TIMERSLACK: Final = 30
 
 COUNTER_JUMP_SAMPLES: Final = 3
 """Samples an injected ``counter_jump`` makes DATA_CNTR skip (it advances by 1 + this)."""
@@ -383,14 +383,21 @@ class SimDataReady:
         return f"SimDataReady({self.name}, seq={self._seq}, pending={len(self._pending)})"
 
 
-def _fine_timers() -> None:
+def _fine_timers() -> int | None:
     """The calling thread's timed waits end on time, not up to 50 µs late (Linux timer
-    slack, a tenth of a 2 kHz period): the chips' outputs are due to the microsecond."""
+    slack, a tenth of a 2 kHz period): the chips' outputs are due to the microsecond.
+    Returns the slack in force afterwards, ns (None where there is none to set)."""
     if not sys.platform.startswith("linux"):
-        return
-    with contextlib.suppress(OSError, AttributeError):
-        libc = ctypes.CDLL(ctypes.util.find_library("c"), use_errno=True)
-        libc.prctl(_PR_SET_TIMERSLACK, ctypes.c_ulong(1), 0, 0, 0)
+        return None
+    try:
+        prctl = ctypes.CDLL(None, use_errno=True).prctl
+    except (OSError, AttributeError):
+        return None
+    prctl.restype = ctypes.c_int
+    prctl.argtypes = [ctypes.c_int] + [ctypes.c_ulong] * 4
+    if prctl(_PR_SET_TIMERSLACK, 1, 0, 0, 0) != 0:
+        log.debug("timer slack stays: %s", os.strerror(ctypes.get_errno()))
+    return prctl(_PR_GET_TIMERSLACK, 0, 0, 0, 0)
 
 
 # --- internal IMU sample stream -------------------------------------------------------------------
@@ -934,6 +941,9 @@ class World:
 
         self._thread: threading.Thread | None = None
         self._stop = threading.Event()
+        self._running = threading.Event()
+        self.timer_slack_ns: int | None = None
+        """The real-time thread's timer slack once it runs, ns (None: not known)."""
         self._thread_error: BaseException | None = None
 
     # -- public --
@@ -1040,10 +1050,12 @@ class World:
         if self._thread is not None:
             return
         self._stop.clear()
+        self._running.clear()
         self._thread = threading.Thread(
             target=self._realtime_loop, name="sinsd-sim-world", daemon=True
         )
         self._thread.start()
+        self._running.wait(_RT_JOIN_S)  # its timers are set before the first event
 
     def stop(self) -> None:
         """Stop the real-time thread (if any); re-raise an error it died of."""
@@ -1214,7 +1226,8 @@ class World:
     # -- real time --
 
     def _realtime_loop(self) -> None:
-        _fine_timers()
+        self.timer_slack_ns = _fine_timers()
+        self._running.set()
         try:
             while not self._stop.is_set():
                 with self._lock:
