@@ -597,6 +597,34 @@ def test_a_glide_is_held_no_longer_than_the_vehicle_glides():
     assert _broken_glide(5.0).counters.zupt > 0
 
 
+def _rest_from(v_m_s: float, sigma_m_s: float, dt: float, onset_s: float, t_s: float) -> float:
+    """Speed after ``t_s`` of a rest taken at ``v_m_s``, the velocity known to
+    ``sigma_m_s``, level and still, filter steps of ``dt``."""
+    f = ErrorStateFilter(EskfParams(rest_onset_s=onset_s))
+    f_b, omega = np.array([0.0, 0.0, G]), np.zeros(3)
+    f.initialise(
+        quat.IDENTITY.copy(), f_b, np.array([0.0, 0.0, 1.0]), np.array([0.0, 1.0, 0.0]),
+        omega, np.full(3, 1e-6), np.full(3, 1e-4), dt, 200, 50.0, math.radians(60.0), 0.01,
+    )  # fmt: skip
+    f.v_n[:] = (v_m_s, 0.0, 0.0)
+    f.P[VEL, VEL] = np.eye(3) * sigma_m_s**2
+    for _ in range(round(t_s / dt)):
+        assert f.update_rest(omega, dt, rate_quiet=False)
+    return float(np.linalg.norm(f.v_n))
+
+
+def test_a_rest_grows_to_its_worth_over_rest_onset_s():
+    """A rest taken at 0.2 m/s, the velocity known to 0.3 m/s (so the test passes it):
+    taken at once, its first 10 ms zero the velocity; with rest_onset_s = 30 ms they move
+    it by a sixth or less, the same at a 5 and a 10 ms filter step, and after 0.3 s it is
+    zero either way."""
+    assert _rest_from(0.2, 0.3, 0.005, 0.0, 0.01) < 0.01
+    early = [_rest_from(0.2, 0.3, dt, 0.03, 0.01) for dt in (0.005, 0.01)]
+    assert all(v > 0.2 * 5 / 6 for v in early)
+    assert early[0] == pytest.approx(early[1], rel=0.05)  # the same worth per second
+    assert max(_rest_from(0.2, 0.3, dt, 0.03, 0.3) for dt in (0.005, 0.01)) < 0.005
+
+
 def _broken_glide(glide_max_s: float) -> ErrorStateFilter:
     """20 s of a 0.6 m/s cruise, level, tilt known to 0.5°, no aid but rest proposals
     that a bump breaks every 0.5 s."""

@@ -323,6 +323,17 @@ class EskfParams:
         "device stops within seconds, a pushed chair within some more; a robot under a "
         "motion controller cruises for minutes)",
     )
+    rest_onset_s: float = param(
+        0.005,
+        unit="s",
+        ge=0,
+        doc="how fast a rest's zero velocity grows to its full worth: at its first step "
+        "the velocity's own variance there joins its noise, fading as e^(−t/this) (the "
+        "same per second at every filter rate), so that a rest the detector drops at once "
+        "(a glide it passed for an instant) moves the velocity little; 0: full at once "
+        "(0.005 against 0, 0.003, 0.01, 0.03 and 0.1 on the development seeds 0–199, "
+        "chairs and wheeled: chosen in 131 of 132 leave-one-seed-out folds)",
+    )
     rest_acc_tau_s: float = param(
         0.2,
         unit="s",
@@ -549,6 +560,10 @@ class ErrorStateFilter:
         self._excess_s = 0.0
         """How long the horizontal excess has lasted, s."""
         self._refused_s = 0.0
+        self._onset_s = -1.0
+        """How long the present rest has been taken, s (−1: none is)."""
+        self._onset_var = 0.0
+        """The velocity variance where it was first taken, m²/s²."""
         self._proposed = False
         """Whether a rest has been proposed since the speed last changed."""
         self._S_proposal_inv = np.zeros((3, 3))
@@ -690,6 +705,7 @@ class ErrorStateFilter:
         self._dyn2 = 0.0
         self._excess_s = 0.0
         self._refused_s = 0.0
+        self._onset_s = -1.0
         self._proposed = False
         # White-noise densities from the rest, floored: σ² per sample × period.
         self._q_gyro = max(float(np.mean(gyro_var)) * dt_s, p.gyro_noise_floor_rad_s_rthz**2)
@@ -1398,7 +1414,19 @@ class ErrorStateFilter:
         # Taken, the rest is what is known of the velocity from here on.
         self._proposed = False
         if not forced:  # (a forced rest resets the velocity to one rest's spread)
-            u.diagonal_R(_colored(sigma2, p.rest_tau_s, dt_s))
+            r = _colored(sigma2, p.rest_tau_s, dt_s)
+            if p.rest_onset_s > 0.0:
+                # Worth little at first: a proposal the detector drops at once may have
+                # been a glide. (The velocity's spread, one value over the rest, is
+                # correlated over it: per step as a disturbance over rest_onset_s.)
+                if self._onset_s < 0.0:
+                    self._onset_s = 0.0
+                    P = self.P
+                    self._onset_var = (float(P[3, 3]) + float(P[4, 4]) + float(P[5, 5])) / 3.0
+                fade = math.exp(-self._onset_s / p.rest_onset_s)
+                r += _colored(self._onset_var * fade, p.rest_onset_s, dt_s)
+                self._onset_s += dt_s
+            u.diagonal_R(r)
         self._refused_s = 0.0
         self._update(u, None)
         self.counters.zupt += 1
@@ -1450,6 +1478,7 @@ class ErrorStateFilter:
     def rest_ended(self, dt_s: float) -> None:
         """The detector sees motion: a rest proposal is over."""
         self._refused_s = 0.0
+        self._onset_s = -1.0
         if self._proposed:
             self._proposal_s += dt_s
             if self._speed_changed():
