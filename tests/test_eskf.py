@@ -625,6 +625,41 @@ def test_a_rest_grows_to_its_worth_over_rest_onset_s():
     assert max(_rest_from(0.2, 0.3, dt, 0.03, 0.3) for dt in (0.005, 0.01)) < 0.005
 
 
+def _level_filter(dt: float, f_var: float, **params) -> ErrorStateFilter:
+    """A level, still filter for samples of ``dt`` whose specific force has the
+    per-sample variance ``f_var`` (m²/s⁴), its covariance zeroed."""
+    f = ErrorStateFilter(EskfParams(**params))
+    f.initialise(
+        quat.IDENTITY.copy(), np.array([0.0, 0.0, G]), np.array([0.0, 0.0, 1.0]),
+        np.array([0.0, 1.0, 0.0]), np.zeros(3), np.full(3, 1e-12), np.full(3, f_var),
+        dt, 200, 50.0, math.radians(60.0), 0.01,
+    )  # fmt: skip
+    f.P.fill(0.0)
+    return f
+
+
+def test_a_long_gentle_push_under_rest_proposals_is_not_forced_to_rest():
+    """A chair pushed from 0.3 m/s at 0.05 m/s² for 15 s, its velocity known to 1 cm/s,
+    while the detector proposes a rest at every step (the accelerometer barely moves,
+    the gyro is quiet): the proposals are refused, and since the speed keeps changing
+    they are a motion, not a diverged velocity, and no rest is forced after
+    rest_glide_max_s; a steady 0.3 m/s glide is."""
+    forced = {}
+    for push_m_s2 in (0.0, 0.05):
+        dt = 0.005
+        f = _level_filter(dt, 1e-4, rest_glide_max_s=10.0)
+        f.v_n[:] = (0.3, 0.0, 0.0)
+        f.P[VEL, VEL] = np.eye(3) * 0.01**2
+        f.P[TH, TH] = np.eye(3) * math.radians(0.05) ** 2
+        f_b, omega = np.array([push_m_s2, 0.0, G]), np.zeros(3)
+        for _ in range(round(15.0 / dt)):
+            f.predict(dt, omega, f_b)
+            f.update_rest(omega, dt, rate_quiet=True)
+        forced[push_m_s2] = f.counters.rest_forced
+    assert forced[0.0] > 0
+    assert forced[0.05] == 0
+
+
 def _broken_glide(glide_max_s: float) -> ErrorStateFilter:
     """20 s of a 0.6 m/s cruise, level, tilt known to 0.5°, no aid but rest proposals
     that a bump breaks every 0.5 s."""

@@ -1383,7 +1383,12 @@ class ErrorStateFilter:
         # glides), a glide would pass once it had gone on long enough, at one of the
         # proposals a bump breaks it into.
         self._proposal_s += dt_s
-        if not self._proposed or self._speed_changed():
+        accelerated = self._proposed and self._speed_left()
+        if accelerated:
+            # A speed that changes while the rests are refused is a motion (a long gentle
+            # push), not a diverged velocity: the refusals count anew.
+            self._refused_s = 0.0
+        if not self._proposed or accelerated or self._proposal_s > p.rest_glide_max_s:
             self._proposed = True
             np.add(self.P[VEL, VEL], u.R, out=u.S)
             _lapack.inv(u.S, out=self._S_proposal_inv)
@@ -1466,12 +1471,14 @@ class ErrorStateFilter:
         return self._quad(u) > self._rest_gate
 
     def _speed_changed(self) -> bool:
+        """Whether the speed has left the one of the first proposal (``_speed_left``), or
+        that was longer ago than the vehicle glides (``rest_glide_max_s``)."""
+        return self._proposal_s > self.params.rest_glide_max_s or self._speed_left()
+
+    def _speed_left(self) -> bool:
         """Whether the speed has left the one of the first proposal by more than was known
-        of the velocity there (χ² at the rest level, bounded from below by tr S), or that
-        was longer ago than the vehicle glides (``rest_glide_max_s``). A turn changes the
-        velocity, not the speed, and a stop needs the speed to change."""
-        if self._proposal_s > self.params.rest_glide_max_s:
-            return True
+        of the velocity there (χ² at the rest level, bounded from below by tr S). A turn
+        changes the velocity, not the speed, and a stop needs the speed to change."""
         d = math.sqrt(_dot(self.v_n, self.v_n)) - self._speed_proposal
         return d * d > self._rest_gate * self._tr_proposal
 
