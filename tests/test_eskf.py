@@ -597,32 +597,67 @@ def test_a_glide_is_held_no_longer_than_the_vehicle_glides():
     assert _broken_glide(5.0).counters.zupt > 0
 
 
-def _rest_from(v_m_s: float, sigma_m_s: float, dt: float, onset_s: float, t_s: float) -> float:
-    """Speed after ``t_s`` of a rest taken at ``v_m_s``, the velocity known to
-    ``sigma_m_s``, level and still, filter steps of ``dt``."""
-    f = ErrorStateFilter(EskfParams(rest_onset_s=onset_s))
-    f_b, omega = np.array([0.0, 0.0, G]), np.zeros(3)
+def _still_filter(dt: float, v_m_s: float, sigma_m_s: float) -> ErrorStateFilter:
+    """A level, still filter for steps of ``dt`` whose velocity reads ``v_m_s`` east,
+    known to ``sigma_m_s`` on every axis (default parameters)."""
+    f = ErrorStateFilter(EskfParams())
     f.initialise(
-        quat.IDENTITY.copy(), f_b, np.array([0.0, 0.0, 1.0]), np.array([0.0, 1.0, 0.0]),
-        omega, np.full(3, 1e-6), np.full(3, 1e-4), dt, 200, 50.0, math.radians(60.0), 0.01,
+        quat.IDENTITY.copy(), np.array([0.0, 0.0, G]), np.array([0.0, 0.0, 1.0]),
+        np.array([0.0, 1.0, 0.0]), np.zeros(3), np.full(3, 1e-6), np.full(3, 1e-4),
+        dt, 200, 50.0, math.radians(60.0), 0.01,
     )  # fmt: skip
     f.v_n[:] = (v_m_s, 0.0, 0.0)
     f.P[VEL, VEL] = np.eye(3) * sigma_m_s**2
+    return f
+
+
+def _speed_after_rest(dt: float, t_s: float, v_m_s: float = 0.2, sigma_m_s: float = 0.3) -> float:
+    f = _still_filter(dt, v_m_s, sigma_m_s)
     for _ in range(round(t_s / dt)):
-        assert f.update_rest(omega, dt, rate_quiet=False)
+        assert f.update_rest(np.zeros(3), dt, rate_quiet=False)
     return float(np.linalg.norm(f.v_n))
 
 
 def test_a_rest_grows_to_its_worth_over_rest_onset_s():
-    """A rest taken at 0.2 m/s, the velocity known to 0.3 m/s (so the test passes it):
-    taken at once, its first 10 ms zero the velocity; with rest_onset_s = 30 ms they move
-    it by a sixth or less, the same at a 5 and a 10 ms filter step, and after 0.3 s it is
-    zero either way."""
-    assert _rest_from(0.2, 0.3, 0.005, 0.0, 0.01) < 0.01
-    early = [_rest_from(0.2, 0.3, dt, 0.03, 0.01) for dt in (0.005, 0.01)]
-    assert all(v > 0.2 * 5 / 6 for v in early)
-    assert early[0] == pytest.approx(early[1], rel=0.05)  # the same worth per second
-    assert max(_rest_from(0.2, 0.3, dt, 0.03, 0.3) for dt in (0.005, 0.01)) < 0.005
+    """A rest taken at 0.2 m/s, the velocity known to 0.3 m/s: after 10 and 20 ms the
+    speed is what a static velocity keeps of information that arrives at the rate
+    1/(A + B e^(−t/τ)) (A the rest's own, B from the velocity's variance, τ =
+    rest_onset_s; integrated here by quadrature), the same at filter steps of 0.5, 5 and
+    10 ms; a rest worth its whole at once would have left a thousandth."""
+    p = EskfParams()
+    tau, a = p.rest_onset_s, 2.0 * p.rest_tau_s * p.zupt_sigma_m_s**2
+    b = 2.0 * tau * 0.3**2
+    for t_s in (0.01, 0.02):
+        t = np.linspace(0.0, t_s, 20001)
+        info = np.trapezoid(1.0 / (a + b * np.exp(-t / tau)), t)
+        expected = 0.2 / (1.0 + 0.3**2 * info)  # v·P⁻¹/(P⁻¹ + I)
+        for dt in (0.0005, 0.005, 0.01):
+            assert _speed_after_rest(dt, t_s) == pytest.approx(expected, rel=1e-3)
+    assert _speed_after_rest(0.005, 0.01) > 0.04
+    assert _speed_after_rest(0.005, 0.2) < 1e-3
+
+
+def test_a_rest_after_motion_or_a_refusal_grows_anew():
+    """A rest taken for 50 ms, then motion (or a proposal the filter refuses), then a
+    rest again at 0.2 m/s known to 0.3 m/s: its first 5 ms move the velocity as a
+    first rest's would, not as a rest already grown to its worth."""
+    dt, omega = 0.005, np.zeros(3)
+    fresh = _speed_after_rest(dt, dt)
+    for between in ("motion", "refusal"):
+        f = _still_filter(dt, 0.2, 0.3)
+        for _ in range(10):
+            assert f.update_rest(omega, dt, rate_quiet=False)
+        if between == "motion":
+            f.rest_ended(dt)
+        else:
+            f.v_n[:] = (3.0, 0.0, 0.0)
+            f.P[VEL, VEL] = np.eye(3) * 1e-4
+            assert not f.update_rest(omega, dt, rate_quiet=False)
+        f.v_n[:] = (0.2, 0.0, 0.0)
+        f.P[VEL, :] = f.P[:, VEL] = 0.0
+        f.P[VEL, VEL] = np.eye(3) * 0.3**2
+        assert f.update_rest(omega, dt, rate_quiet=False)
+        assert float(np.linalg.norm(f.v_n)) == pytest.approx(fresh, rel=1e-3), between
 
 
 def _level_filter(dt: float, f_var: float, **params) -> ErrorStateFilter:

@@ -27,7 +27,8 @@ state and a reset of δx:
   not used, a lasting change is re-learned;
 - rest (from ``nav.stationary``) confirmed by the zero-velocity innovation's χ² test,
   then zero velocity and zero angular rate as measurements, each worth its step's
-  share of the rest's correlation time;
+  share of the rest's correlation time (the zero velocity growing to that worth over
+  ``rest_onset_s``);
 - vehicle pseudo-measurements: no vertical velocity (planar), no lateral and vertical
   body velocity (non-holonomic), and a zero-mean speed of known spread (handheld).
 
@@ -324,15 +325,16 @@ class EskfParams:
         "motion controller cruises for minutes)",
     )
     rest_onset_s: float = param(
-        0.005,
+        0.01,
         unit="s",
         ge=0,
-        doc="how fast a rest's zero velocity grows to its full worth: at its first step "
-        "the velocity's own variance there joins its noise, fading as e^(−t/this) (the "
-        "same per second at every filter rate), so that a rest the detector drops at once "
-        "(a glide it passed for an instant) moves the velocity little; 0: full at once "
-        "(0.005 against 0, 0.003, 0.01, 0.03 and 0.1 on the development seeds 0–199, "
-        "chairs and wheeled: chosen in 131 of 132 leave-one-seed-out folds)",
+        doc="time a rest's zero velocity takes to grow to its full worth: its information "
+        "per second rises as 1/(A + B·e^(−t/this)) on each axis, A the rest's own, B from "
+        "the velocity's variance where it was first taken, each filter step taking its "
+        "integral (the same per second at every step), so that a rest the detector drops "
+        "at once (a glide it passed for an instant) moves the velocity little; 0: full at "
+        "once (0.01 against 0, 0.003, 0.005 and 0.02 on the development seeds 0–199, chairs "
+        "and wheeled: chosen in 130 of 132 leave-one-seed-out folds)",
     )
     rest_acc_tau_s: float = param(
         0.2,
@@ -562,8 +564,8 @@ class ErrorStateFilter:
         self._refused_s = 0.0
         self._onset_s = -1.0
         """How long the present rest has been taken, s (−1: none is)."""
-        self._onset_var = 0.0
-        """The velocity variance where it was first taken, m²/s²."""
+        self._onset_var = (0.0, 0.0, 0.0)
+        """The velocity variance (diagonal, nav axes) where it was first taken, m²/s²."""
         self._proposed = False
         """Whether a rest has been proposed since the speed last changed."""
         self._S_proposal_inv = np.zeros((3, 3))
@@ -1405,6 +1407,7 @@ class ErrorStateFilter:
             # Only a gyro as quiet as the accelerometer makes a long glide implausible.
             self._refused_s = self._refused_s + dt_s if rate_quiet else 0.0
             if self._refused_s < p.rest_glide_max_s:
+                self._onset_s = -1.0  # (a rest taken after this one begins anew)
                 return False
             # Too long to be a glide: the velocity is forgotten (variance widened, its
             # correlations dropped), so the zero resets it and nothing else. Had it been
@@ -1418,20 +1421,12 @@ class ErrorStateFilter:
             self.counters.rest_forced += 1
         # Taken, the rest is what is known of the velocity from here on.
         self._proposed = False
-        if not forced:  # (a forced rest resets the velocity to one rest's spread)
-            r = _colored(sigma2, p.rest_tau_s, dt_s)
-            if p.rest_onset_s > 0.0:
-                # Worth little at first: a proposal the detector drops at once may have
-                # been a glide. (The velocity's spread, one value over the rest, is
-                # correlated over it: per step as a disturbance over rest_onset_s.)
-                if self._onset_s < 0.0:
-                    self._onset_s = 0.0
-                    P = self.P
-                    self._onset_var = (float(P[3, 3]) + float(P[4, 4]) + float(P[5, 5])) / 3.0
-                fade = math.exp(-self._onset_s / p.rest_onset_s)
-                r += _colored(self._onset_var * fade, p.rest_onset_s, dt_s)
-                self._onset_s += dt_s
-            u.diagonal_R(r)
+        if forced:  # (the velocity reset to one rest's spread: no onset to grow through)
+            self._onset_s = -1.0
+        elif p.rest_onset_s > 0.0 and dt_s > 0.0:
+            self._onset_R(u, dt_s)
+        else:
+            u.diagonal_R(_colored(sigma2, p.rest_tau_s, dt_s))
         self._refused_s = 0.0
         self._update(u, None)
         self.counters.zupt += 1
@@ -1469,6 +1464,34 @@ class ErrorStateFilter:
         _lapack.inv(u.S, out=u.Sinv)
         np.matmul(u.y, u.Sinv, out=u.ySinv)
         return self._quad(u) > self._rest_gate
+
+    def _onset_R(self, u: _Meas, dt_s: float) -> None:
+        """R of a taken rest's zero velocity over the step of ``dt_s`` that ends now.
+
+        The rest's information per second grows over ``rest_onset_s`` (τ): on each axis
+        it is 1/(A + B e^(−t/τ)), A = 2·rest_tau_s·σ_z² the rest's own, B = 2τ·P_v the
+        velocity's variance where the rest was first taken, t the time since. Each step
+        gets that rate's integral over itself, so the rest teaches the same per second
+        at every filter step."""
+        p = self.params
+        sigma2 = p.zupt_sigma_m_s**2
+        a = 2.0 * p.rest_tau_s * sigma2
+        tau = p.rest_onset_s
+        if self._onset_s < 0.0:
+            P = self.P
+            self._onset_s = 0.0
+            self._onset_var = (float(P[3, 3]), float(P[4, 4]), float(P[5, 5]))
+        e0 = math.exp(-self._onset_s / tau)
+        grow = math.expm1(dt_s / tau)
+        self._onset_s += dt_s
+        R = u.R
+        R.fill(0.0)
+        for i in range(3):
+            # ∫ dt/(A + B e^(−t/τ)) over the step, in a form without cancellation.
+            b_e0 = 2.0 * tau * self._onset_var[i] * e0
+            info = tau / a * math.log1p(a * grow / (a + b_e0))
+            # (never more than one independent sample's worth, as _colored)
+            R[i, i] = max(1.0 / info, sigma2)
 
     def _speed_changed(self) -> bool:
         """Whether the speed has left the one of the first proposal (``_speed_left``), or
