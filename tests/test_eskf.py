@@ -597,44 +597,57 @@ def test_a_glide_is_held_no_longer_than_the_vehicle_glides():
     assert _broken_glide(5.0).counters.zupt > 0
 
 
-def _still_filter(dt: float, v_m_s: float, sigma_m_s: float) -> ErrorStateFilter:
+def _still_filter(dt: float, v_m_s: float, sigma_m_s: float, **params) -> ErrorStateFilter:
     """A level, still filter for steps of ``dt`` whose velocity reads ``v_m_s`` east,
-    known to ``sigma_m_s`` on every axis (default parameters)."""
-    f = ErrorStateFilter(EskfParams())
+    known to ``sigma_m_s`` east and to a sixth of it north and up; ``params`` set
+    EskfParams."""
+    f = ErrorStateFilter(EskfParams(**params))
     f.initialise(
         quat.IDENTITY.copy(), np.array([0.0, 0.0, G]), np.array([0.0, 0.0, 1.0]),
         np.array([0.0, 1.0, 0.0]), np.zeros(3), np.full(3, 1e-6), np.full(3, 1e-4),
         dt, 200, 50.0, math.radians(60.0), 0.01,
     )  # fmt: skip
     f.v_n[:] = (v_m_s, 0.0, 0.0)
-    f.P[VEL, VEL] = np.eye(3) * sigma_m_s**2
+    f.P[VEL, VEL] = np.diag([1.0, 1.0 / 36.0, 1.0 / 36.0]) * sigma_m_s**2
     return f
 
 
-def _speed_after_rest(dt: float, t_s: float, v_m_s: float = 0.2, sigma_m_s: float = 0.3) -> float:
-    f = _still_filter(dt, v_m_s, sigma_m_s)
+def _speed_after_rest(dt: float, t_s: float, **params) -> float:
+    f = _still_filter(dt, 0.2, 0.3, **params)
     for _ in range(round(t_s / dt)):
         assert f.update_rest(np.zeros(3), dt, rate_quiet=False)
     return float(np.linalg.norm(f.v_n))
 
 
 def test_a_rest_grows_to_its_worth_over_rest_onset_s():
-    """A rest taken at 0.2 m/s, the velocity known to 0.3 m/s: after 10 and 20 ms the
-    speed is what a static velocity keeps of information that arrives at the rate
-    1/(A + B e^(−t/τ)) (A the rest's own, B from the velocity's variance, τ =
-    rest_onset_s; integrated here by quadrature), the same at filter steps of 0.5, 5 and
-    10 ms; a rest worth its whole at once would have left a thousandth."""
+    """A rest taken at 0.2 m/s east, the velocity known to 0.3 m/s there (and better
+    across): after 10 and 20 ms the speed is what a static velocity keeps of information
+    that arrives at the rate 1/(A + B e^(−t/τ)) (A the rest's own, B from that axis's
+    variance, τ = rest_onset_s; integrated here by quadrature), the same at filter steps
+    of 0.5, 5 and 10 ms, and (τ = 1 ms) in one step of 30 τ; a rest worth its whole at
+    once would have left a thousandth."""
     p = EskfParams()
-    tau, a = p.rest_onset_s, 2.0 * p.rest_tau_s * p.zupt_sigma_m_s**2
-    b = 2.0 * tau * 0.3**2
-    for t_s in (0.01, 0.02):
-        t = np.linspace(0.0, t_s, 20001)
-        info = np.trapezoid(1.0 / (a + b * np.exp(-t / tau)), t)
+    a = 2.0 * p.rest_tau_s * p.zupt_sigma_m_s**2
+    cases = [(p.rest_onset_s, 0.01, (0.0005, 0.005, 0.01)), (p.rest_onset_s, 0.02, (0.005, 0.01))]
+    for tau, t_s, steps in [*cases, (0.001, 0.03, (0.03, 0.005))]:
+        t = np.linspace(0.0, t_s, 200001)
+        info = np.trapezoid(1.0 / (a + 2.0 * tau * 0.3**2 * np.exp(-t / tau)), t)
         expected = 0.2 / (1.0 + 0.3**2 * info)  # v·P⁻¹/(P⁻¹ + I)
-        for dt in (0.0005, 0.005, 0.01):
-            assert _speed_after_rest(dt, t_s) == pytest.approx(expected, rel=1e-3)
+        for dt in steps:
+            got = _speed_after_rest(dt, t_s, rest_onset_s=tau)
+            assert got == pytest.approx(expected, rel=1e-3)
     assert _speed_after_rest(0.005, 0.01) > 0.04
     assert _speed_after_rest(0.005, 0.2) < 1e-3
+
+
+def test_a_rest_survives_a_broken_velocity_variance():
+    """A velocity variance gone negative (rounding) where a rest begins, or a step of
+    minutes: the rest is taken and the velocity stays finite."""
+    for var, dt in ((-1e-3, 0.005), (0.09, 600.0)):
+        f = _still_filter(dt, 0.2, 0.3)
+        f.P[3, 3] = var
+        assert f.update_rest(np.zeros(3), dt, rate_quiet=False)
+        assert np.isfinite(f.v_n).all()
 
 
 def test_a_rest_after_motion_or_a_refusal_grows_anew():
@@ -671,28 +684,6 @@ def _level_filter(dt: float, f_var: float, **params) -> ErrorStateFilter:
     )  # fmt: skip
     f.P.fill(0.0)
     return f
-
-
-def test_a_long_gentle_push_under_rest_proposals_is_not_forced_to_rest():
-    """A chair pushed from 0.3 m/s at 0.05 m/s² for 15 s, its velocity known to 1 cm/s,
-    while the detector proposes a rest at every step (the accelerometer barely moves,
-    the gyro is quiet): the proposals are refused, and since the speed keeps changing
-    they are a motion, not a diverged velocity, and no rest is forced after
-    rest_glide_max_s; a steady 0.3 m/s glide is."""
-    forced = {}
-    for push_m_s2 in (0.0, 0.05):
-        dt = 0.005
-        f = _level_filter(dt, 1e-4, rest_glide_max_s=10.0)
-        f.v_n[:] = (0.3, 0.0, 0.0)
-        f.P[VEL, VEL] = np.eye(3) * 0.01**2
-        f.P[TH, TH] = np.eye(3) * math.radians(0.05) ** 2
-        f_b, omega = np.array([push_m_s2, 0.0, G]), np.zeros(3)
-        for _ in range(round(15.0 / dt)):
-            f.predict(dt, omega, f_b)
-            f.update_rest(omega, dt, rate_quiet=True)
-        forced[push_m_s2] = f.counters.rest_forced
-    assert forced[0.0] > 0
-    assert forced[0.05] == 0
 
 
 def _broken_glide(glide_max_s: float) -> ErrorStateFilter:

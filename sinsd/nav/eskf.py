@@ -1385,12 +1385,7 @@ class ErrorStateFilter:
         # glides), a glide would pass once it had gone on long enough, at one of the
         # proposals a bump breaks it into.
         self._proposal_s += dt_s
-        accelerated = self._proposed and self._speed_left()
-        if accelerated:
-            # A speed that changes while the rests are refused is a motion (a long gentle
-            # push), not a diverged velocity: the refusals count anew.
-            self._refused_s = 0.0
-        if not self._proposed or accelerated or self._proposal_s > p.rest_glide_max_s:
+        if not self._proposed or self._speed_changed():
             self._proposed = True
             np.add(self.P[VEL, VEL], u.R, out=u.S)
             _lapack.inv(u.S, out=self._S_proposal_inv)
@@ -1480,28 +1475,34 @@ class ErrorStateFilter:
         if self._onset_s < 0.0:
             P = self.P
             self._onset_s = 0.0
-            self._onset_var = (float(P[3, 3]), float(P[4, 4]), float(P[5, 5]))
+            # (a variance broken by rounding or divergence: none, or bounded)
+            self._onset_var = tuple(
+                min(v if v >= 0.0 else 0.0, 1e12)
+                for v in (float(P[3, 3]), float(P[4, 4]), float(P[5, 5]))
+            )
+        x = dt_s / tau
         e0 = math.exp(-self._onset_s / tau)
-        grow = math.expm1(dt_s / tau)
         self._onset_s += dt_s
         R = u.R
         R.fill(0.0)
         for i in range(3):
-            # ∫ dt/(A + B e^(−t/τ)) over the step, in a form without cancellation.
+            # ∫ dt/(A + B e^(−t/τ)) over the step, in forms without cancellation or
+            # overflow (a long step: after a gap).
             b_e0 = 2.0 * tau * self._onset_var[i] * e0
-            info = tau / a * math.log1p(a * grow / (a + b_e0))
+            if x < 20.0:
+                info = tau / a * math.log1p(a * math.expm1(x) / (a + b_e0))
+            else:
+                info = tau / a * (x + math.log((a + b_e0 * math.exp(-x)) / (a + b_e0)))
             # (never more than one independent sample's worth, as _colored)
             R[i, i] = max(1.0 / info, sigma2)
 
     def _speed_changed(self) -> bool:
-        """Whether the speed has left the one of the first proposal (``_speed_left``), or
-        that was longer ago than the vehicle glides (``rest_glide_max_s``)."""
-        return self._proposal_s > self.params.rest_glide_max_s or self._speed_left()
-
-    def _speed_left(self) -> bool:
         """Whether the speed has left the one of the first proposal by more than was known
-        of the velocity there (χ² at the rest level, bounded from below by tr S). A turn
-        changes the velocity, not the speed, and a stop needs the speed to change."""
+        of the velocity there (χ² at the rest level, bounded from below by tr S), or that
+        was longer ago than the vehicle glides (``rest_glide_max_s``). A turn changes the
+        velocity, not the speed, and a stop needs the speed to change."""
+        if self._proposal_s > self.params.rest_glide_max_s:
+            return True
         d = math.sqrt(_dot(self.v_n, self.v_n)) - self._speed_proposal
         return d * d > self._rest_gate * self._tr_proposal
 
