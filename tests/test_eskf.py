@@ -686,6 +686,35 @@ def _level_filter(dt: float, f_var: float, **params) -> ErrorStateFilter:
     return f
 
 
+def test_a_rest_refused_for_an_acceleration_that_lasts_is_taken_after_rest_acc_max_s():
+    """A device standing still whose filter is tilted by 0.3° and believes its tilt to
+    0.01° (its velocity to 0.1 m/s): the low-passed linear acceleration (g·0.3°,
+    0.05 m/s²) refuses each rest the detector proposes after its first 0.5 s. Unset,
+    rest_acc_max_s leaves the 2 s of proposals without a rest; at 0.5 s (the hand-held
+    preset) the rest is taken once the refusals have lasted that long and holds the
+    velocity, which the tilt drives to 0.1 m/s without it."""
+    taken, first_s, speed = {}, {}, {}
+    for max_s in (None, 0.5):
+        dt = 0.005
+        f = _level_filter(dt, 1e-4, rest_acc_max_s=max_s)
+        f.q_nb[:] = quat.exp_scalar(math.radians(0.3), 0.0, 0.0)
+        f.P[TH, TH] = np.eye(3) * math.radians(0.01) ** 2
+        f.P[VEL, VEL] = np.eye(3) * 0.1**2
+        f_b, omega = np.array([0.0, 0.0, G]), np.zeros(3)
+        first_s[max_s] = None
+        for _ in range(round(0.5 / dt)):  # (the detector's window: no proposal yet)
+            f.predict(dt, omega, f_b)
+        for k in range(round(2.0 / dt)):
+            f.predict(dt, omega, f_b)
+            if f.update_rest(omega, dt, rate_quiet=True) and first_s[max_s] is None:
+                first_s[max_s] = (k + 1) * dt
+        taken[max_s] = f.counters.zupt
+        speed[max_s] = float(np.linalg.norm(f.v_n))
+    assert taken[None] == 0 and f.counters.rest_accelerating > 0
+    assert taken[0.5] > 0 and first_s[0.5] >= 0.5
+    assert speed[None] > 0.08 and speed[0.5] < 0.01
+
+
 def _broken_glide(glide_max_s: float) -> ErrorStateFilter:
     """20 s of a 0.6 m/s cruise, level, tilt known to 0.5°, no aid but rest proposals
     that a bump breaks every 0.5 s."""

@@ -343,6 +343,17 @@ class EskfParams:
         doc="averaging time of the linear acceleration a proposed rest must show to be zero "
         "(a steady braking or a slope looks like rest to the detector, not to this)",
     )
+    rest_acc_max_s: float | None = param(
+        None,
+        unit="s",
+        gt=0,
+        doc="the longest the body's linear acceleration lasts with its velocity at zero and "
+        "a quiet gyro: a rest the acceleration test alone refuses for longer is taken (the "
+        "acceleration is then the tilt's error beyond its variance, which the rest's zero "
+        "velocity and gravity correct); unset: never (a vehicle may brake steadily for "
+        "seconds); ``handheld`` presets 0.5 (against 0.25, 1 and unset on the development "
+        "seeds 0–199, hand-held: chosen in all 37 leave-one-seed-out folds)",
+    )
     rest_probability: float = param(
         0.99,
         gt=0.5,
@@ -362,6 +373,7 @@ class EskfParams:
 VEHICLE_KEYS = (
     "mag_tilt",
     "rest_glide_max_s",
+    "rest_acc_max_s",
     "rest_sway_max_rad",
     "rest_sway_max_hz",
     "acc_excess_weight",
@@ -380,7 +392,7 @@ _SWAY_MAX_RAD = 3.0 * DEG
 
 VEHICLE_KINDS: dict[str, dict[str, bool | float]] = {
     "generic": {},
-    "handheld": {"speed_sigma_m_s": 0.5},
+    "handheld": {"speed_sigma_m_s": 0.5, "rest_acc_max_s": 0.5},
     "chair": {
         "planar": True,
         "mag_tilt": False,
@@ -400,20 +412,20 @@ VEHICLE_KINDS: dict[str, dict[str, bool | float]] = {
     },
 }
 """What ``[vehicle] kind`` presets over the defaults (keys left unset): ``generic`` no
-constraint; ``handheld`` a device that stays within arm's reach (zero-mean velocity,
-0.5 m/s); ``chair`` a pushed chair on a floor (no vertical velocity; casters turn it
-any way; it may sway where it stands, so a rest may begin rotating; a gentle push may
-keep it rolling for some seconds, ``rest_glide_max_s`` 10 s); ``wheeled`` a robot on
-wheels that do not slip sideways (planar and non-holonomic, the IMU near the wheel
-axle; its motion controller may hold a speed for minutes, so a long glide is no sign
-of a stop; its accelerations are smooth and leave little unmodelled: ``[eskf]
-acc_rate_error`` 0.01, the chip's scale factor and misalignment, where a hand's or a
-pusher's motion needs the default 0.1; it may sway where it stands, so a rest may
-begin rotating within 3°, but only slowly: a rolling wheel's or a running motor's
-vibration, above ``rest_sway_max_hz`` 5 Hz, is what tells a smooth roll from a sway).
-Both vehicles' lasting horizontal
-accelerations weigh the gravity down; a kind may preset ``[eskf]`` keys too, and a
-value the file gives wins."""
+constraint; ``handheld`` a device that stays within arm's reach (zero-mean velocity, 0.5
+m/s; no steady acceleration for more than 0.5 s with the gyro quiet); ``chair`` a pushed
+chair on a floor (no vertical velocity; casters turn it any way; it may sway where it
+stands, so a rest may begin rotating; a gentle push may keep it rolling for some
+seconds, ``rest_glide_max_s`` 10 s); ``wheeled`` a robot on wheels that do not slip
+sideways (planar and non-holonomic, the IMU near the wheel axle; its motion controller
+may hold a speed for minutes, so a long glide is no sign of a stop; its accelerations
+are smooth and leave little unmodelled: ``[eskf] acc_rate_error`` 0.01, the chip's scale
+factor and misalignment, where a hand's or a pusher's motion needs the default 0.1; it
+may sway where it stands, so a rest may begin rotating within 3°, but only slowly: a
+rolling wheel's or a running motor's vibration, above ``rest_sway_max_hz`` 5 Hz, is what
+tells a smooth roll from a sway). Both vehicles' lasting horizontal accelerations weigh
+the gravity down; a kind may preset ``[eskf]`` keys too, and a value the file gives
+wins."""
 
 
 def _dot(a: np.ndarray, b: np.ndarray) -> float:
@@ -562,6 +574,8 @@ class ErrorStateFilter:
         self._excess_s = 0.0
         """How long the horizontal excess has lasted, s."""
         self._refused_s = 0.0
+        self._acc_refused_s = 0.0
+        """How long the acceleration test alone has refused the proposals, gyro quiet, s."""
         self._onset_s = -1.0
         """How long the present rest has been taken, s (−1: none is)."""
         self._onset_var = (0.0, 0.0, 0.0)
@@ -706,7 +720,7 @@ class ErrorStateFilter:
         self._kernel_stale = self._coefficients_stale = True
         self._dyn2 = 0.0
         self._excess_s = 0.0
-        self._refused_s = 0.0
+        self._refused_s = self._acc_refused_s = 0.0
         self._onset_s = -1.0
         self._proposed = False
         # White-noise densities from the rest, floored: σ² per sample × period.
@@ -1395,6 +1409,11 @@ class ErrorStateFilter:
         np.matmul(u.y, self._S_proposal_inv, out=u.ySinv)
         moving = self._quad(u) > self._rest_gate
         accelerating = not moving and self._accelerating()
+        if accelerating and rate_quiet and p.rest_acc_max_s is not None:
+            self._acc_refused_s += dt_s
+            accelerating = self._acc_refused_s < p.rest_acc_max_s
+        else:
+            self._acc_refused_s = 0.0
         forced = moving or accelerating
         if forced:
             self.counters.rest_refused += moving
@@ -1508,7 +1527,7 @@ class ErrorStateFilter:
 
     def rest_ended(self, dt_s: float) -> None:
         """The detector sees motion: a rest proposal is over."""
-        self._refused_s = 0.0
+        self._refused_s = self._acc_refused_s = 0.0
         self._onset_s = -1.0
         if self._proposed:
             self._proposal_s += dt_s
