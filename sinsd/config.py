@@ -787,6 +787,9 @@ def _fail(source: str, path: str, msg: str) -> ConfigError:
 def _unknown(source: str, path: str, name: str, known: list[str]) -> ConfigError:
     if path in RENAMED:
         return _fail(source, path, f"renamed to {RENAMED[path]}")
+    elsewhere = [s for s, keys in KEYS.items() if name in keys and f"{s}.{name}" != path]
+    if "." in path and elsewhere:
+        return _fail(source, path, f"not a key of this section: it belongs in [{elsewhere[0]}]")
     near = difflib.get_close_matches(name, known, n=1)
     hint = f"; did you mean {near[0]!r}?" if near else f"; known: {', '.join(sorted(known))}"
     return _fail(source, path, f"unknown key{hint}")

@@ -76,6 +76,7 @@ mag_dip_tol_deg = 10
     [
         ('[navigation]\nfram = "enu"\n', r"navigation\.fram: unknown key; did you mean 'frame'"),
         ('[navigaton]\nframe = "enu"\n', r"navigaton: unknown key; did you mean 'navigation'"),
+        ("[eskf]\nrest_acc_max_s = 0.5\n", r"eskf\.rest_acc_max_s: .*belongs in \[vehicle\]"),
         ('[navigation]\nframe = "xyz"\n', r"navigation\.frame: 'xyz' is not one of enu, ned"),
         ('[gating]\nrecovery_s = "10"\n', r"gating\.recovery_s: expected a number, got str"),
         ("[gating]\nrecovery_s = -1\n", r"gating\.recovery_s: must be > 0"),

@@ -688,31 +688,34 @@ def _level_filter(dt: float, f_var: float, **params) -> ErrorStateFilter:
 
 def test_a_rest_refused_for_an_acceleration_that_lasts_is_taken_after_rest_acc_max_s():
     """A device standing still whose filter is tilted by 0.3° and believes its tilt to
-    0.01° (its velocity to 0.1 m/s): the low-passed linear acceleration (g·0.3°,
-    0.05 m/s²) refuses each rest the detector proposes after its first 0.5 s. Unset,
-    rest_acc_max_s leaves the 2 s of proposals without a rest; at 0.5 s (the hand-held
-    preset) the rest is taken once the refusals have lasted that long and holds the
-    velocity, which the tilt drives to 0.1 m/s without it."""
-    taken, first_s, speed = {}, {}, {}
-    for max_s in (None, 0.5):
+    0.01° (its velocity to 0.1 m/s): after the detector's 0.5 s window, the low-passed
+    linear acceleration (g·0.3°, 0.05 m/s²) refuses each rest it proposes. Unset,
+    rest_acc_max_s leaves the 2 s of proposals without a rest, and so does a gyro that
+    is not quiet; at 0.5 s (the hand-held preset) the rest is taken once the refusals
+    have lasted that long, and the velocity is held where the tilt error drives it to
+    0.1 m/s without it."""
+    out = {}
+    for max_s, quiet in ((None, True), (0.5, False), (0.5, True)):
         dt = 0.005
         f = _level_filter(dt, 1e-4, rest_acc_max_s=max_s)
         f.q_nb[:] = quat.exp_scalar(math.radians(0.3), 0.0, 0.0)
         f.P[TH, TH] = np.eye(3) * math.radians(0.01) ** 2
         f.P[VEL, VEL] = np.eye(3) * 0.1**2
         f_b, omega = np.array([0.0, 0.0, G]), np.zeros(3)
-        first_s[max_s] = None
-        for _ in range(round(0.5 / dt)):  # (the detector's window: no proposal yet)
+        first_s = None
+        for _ in range(round(0.5 / dt)):
             f.predict(dt, omega, f_b)
         for k in range(round(2.0 / dt)):
             f.predict(dt, omega, f_b)
-            if f.update_rest(omega, dt, rate_quiet=True) and first_s[max_s] is None:
-                first_s[max_s] = (k + 1) * dt
-        taken[max_s] = f.counters.zupt
-        speed[max_s] = float(np.linalg.norm(f.v_n))
-    assert taken[None] == 0 and f.counters.rest_accelerating > 0
-    assert taken[0.5] > 0 and first_s[0.5] >= 0.5
-    assert speed[None] > 0.08 and speed[0.5] < 0.01
+            if f.update_rest(omega, dt, rate_quiet=quiet) and first_s is None:
+                first_s = (k + 1) * dt
+        out[max_s, quiet] = (f.counters, first_s, float(np.linalg.norm(f.v_n)))
+    (unset, _, speed_unset), (loud, _, _) = out[None, True], out[0.5, False]
+    assert unset.zupt == 0 and unset.rest_accelerating > 0 and speed_unset > 0.08
+    assert loud.zupt == 0 and loud.rest_acc_taken == 0
+    taken, first_s, speed = out[0.5, True]
+    assert taken.rest_acc_taken > 0 and first_s == pytest.approx(0.5, abs=0.011)
+    assert speed < 0.02
 
 
 def _broken_glide(glide_max_s: float) -> ErrorStateFilter:

@@ -351,8 +351,8 @@ class EskfParams:
         "a quiet gyro: a rest the acceleration test alone refuses for longer is taken (the "
         "acceleration is then the tilt's error beyond its variance, which the rest's zero "
         "velocity and gravity correct); unset: never (a vehicle may brake steadily for "
-        "seconds); ``handheld`` presets 0.5 (against 0.25, 1 and unset on the development "
-        "seeds 0–199, hand-held: chosen in all 37 leave-one-seed-out folds)",
+        "seconds); hand-held: 0.5 (against 0.25, 1 and unset on the development seeds "
+        "0–199: chosen in all 37 leave-one-seed-out folds)",
     )
     rest_probability: float = param(
         0.99,
@@ -509,6 +509,8 @@ class EskfCounters:
     """Zero-velocity updates while the gyro showed rotation (sway, a turn in place)."""
     rest_forced: int = 0
     """Rests taken against the velocity after ``rest_glide_max_s`` of proposal."""
+    rest_acc_taken: int = 0
+    """Rests taken against the acceleration test after ``rest_acc_max_s`` of it."""
 
 
 class ErrorStateFilter:
@@ -575,7 +577,8 @@ class ErrorStateFilter:
         """How long the horizontal excess has lasted, s."""
         self._refused_s = 0.0
         self._acc_refused_s = 0.0
-        """How long the acceleration test alone has refused the proposals, gyro quiet, s."""
+        """How long the acceleration test alone has contradicted the proposals without a
+        break, gyro quiet (the rests taken against it after rest_acc_max_s included), s."""
         self._onset_s = -1.0
         """How long the present rest has been taken, s (−1: none is)."""
         self._onset_var = (0.0, 0.0, 0.0)
@@ -1411,7 +1414,9 @@ class ErrorStateFilter:
         accelerating = not moving and self._accelerating()
         if accelerating and rate_quiet and p.rest_acc_max_s is not None:
             self._acc_refused_s += dt_s
-            accelerating = self._acc_refused_s < p.rest_acc_max_s
+            if self._acc_refused_s >= p.rest_acc_max_s:
+                self.counters.rest_acc_taken += 1
+                accelerating = False
         else:
             self._acc_refused_s = 0.0
         forced = moving or accelerating
