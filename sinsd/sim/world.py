@@ -1161,11 +1161,9 @@ class World:
         if not self.realtime:
             self.clock._set(max(self.clock.now_ns(), t_edge))
         n = adis.dec_rate + 1
-        ahead = self._imu_means
-        if ahead is not None and ahead[0] == self._imu_j and ahead[1] == n:
-            omega, f = ahead[2], ahead[3]
-        else:
-            omega, f = self._stream.window_mean(self._imu_j - n + 1, self._imu_j)
+        omega, f = self._means_ahead(self._imu_j, n) or self._stream.window_mean(
+            self._imu_j - n + 1, self._imu_j
+        )
         adis.omega_s_rad_s = omega
         adis.f_s_m_s2 = f
         self.imu_outputs += 1
@@ -1186,12 +1184,19 @@ class World:
             self._edge_time(self._stream.time_ns(self._imu_j)), self._last_imu_edge_ns + 1
         )
 
+    def _means_ahead(self, j: int, n: int) -> tuple[np.ndarray, np.ndarray] | None:
+        """The means (rate, specific force) of the ``n`` internal samples ending at ``j``
+        if ``_prepare_imu`` made them, else None."""
+        ahead = self._imu_means
+        if ahead is not None and ahead[0] == j and ahead[1] == n:
+            return ahead[2], ahead[3]
+        return None
+
     def _prepare_imu(self) -> bool:
         """Make the next output's inputs (its internal samples' means) ahead, so that its
         edge waits for nothing but the tick; False if they are made already."""
         j, n = self._imu_j, self.adis.dec_rate + 1
-        ahead = self._imu_means
-        if ahead is not None and ahead[0] == j and ahead[1] == n:
+        if self._means_ahead(j, n) is not None:
             return False
         self._imu_means = (j, n, *self._stream.window_mean(j - n + 1, j))
         return True
