@@ -312,7 +312,7 @@ def test_vehicle_kind_presets_the_constraints_it_does_not_override():
     assert wheeled.planar and wheeled.nonholonomic
     chair = config.from_mapping({"vehicle": {"kind": "chair", "planar": False}}).navigation.eskf
     assert not chair.planar and not chair.nonholonomic
-    assert chair.rest_sway_max_rad > 0 and chair.rest_sway_max_hz is None
+    assert chair.rest_sway_max_rad > 0 and chair.rest_sway_max_hz == 5.0
     assert wheeled.rest_sway_max_rad > 0 and wheeled.rest_sway_max_hz == 5.0
     hand = config.from_mapping({"vehicle": {"kind": "handheld"}}).navigation.eskf
     assert hand.speed_sigma_m_s == 0.5

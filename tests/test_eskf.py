@@ -447,26 +447,79 @@ def _sine_sway(amplitude_deg: float, hz: float, seconds: float, rate_hz: float) 
     return [(1.0 / rate_hz, [x, 0.5 * x, 0.0]) for x in c]
 
 
+@pytest.mark.parametrize("rate_hz", [100, 400, 2000])
+def test_the_vibration_test_is_a_butterworth_high_pass_at_any_rate(rate_hz):
+    """The rotating begin's vibration test: its response is scipy's fourth-order
+    Butterworth high pass at 5 Hz, so in seconds and hertz the same at 100 to 2000 Hz: a
+    sway an octave below keeps under 0.5 % of its mean square, a vibration an octave
+    above over 95 %; white noise of the measured rest variance stays within its
+    tolerance, the same noise 50 % stronger does not."""
+    from scipy import signal
+
+    from sinsd.nav.navigator import _Vibration
+
+    hz, window_s, dt = 5.0, 0.25, 1.0 / rate_hz
+    b, a = signal.butter(4, hz, "highpass", fs=rate_hz)
+    _, h = signal.freqz(b, a, worN=[2.5, 10.0], fs=rate_hz)
+    _, h_noise = signal.freqz(b, a, worN=4096)
+    assert _Vibration(hz, window_s, dt, 1.0, 10**6).gain == pytest.approx(
+        float(np.mean(np.abs(h_noise) ** 2)), rel=1e-3
+    )
+    t = np.arange(round(20.0 * rate_hz)) * dt
+    for f_hz, want in zip((2.5, 10.0), np.abs(h) ** 2, strict=True):
+        v = _Vibration(hz, window_s, dt, 1.0, 10**6)
+        ms = []
+        for w in 0.3 + np.sin(2.0 * math.pi * f_hz * t):  # a bias does not pass
+            v.update((float(w), 0.0, 0.0), False)
+            ms.append(v._ms)
+        # (the mean over the last half: the average over a window still ripples)
+        assert np.mean(ms[len(ms) // 2 :]) / 0.5 == pytest.approx(want, rel=0.02)
+    assert np.abs(h[0]) ** 2 < 0.005 and np.abs(h[1]) ** 2 > 0.95
+    rng = np.random.default_rng(3)
+    sigma = 0.01
+    n_align = round(3.0 * rate_hz)
+    for scale, quiet_share in ((1.0, (0.95, 1.0)), (1.5, (0.0, 0.05))):
+        v = _Vibration(hz, window_s, dt, 3 * sigma**2, n_align)
+        verdicts = []
+        for w in scale * rng.normal(0.0, sigma, (round(30.0 * rate_hz), 3)):
+            v.update((float(w[0]), float(w[1]), float(w[2])), False)
+            verdicts.append(v.quiet())
+        share = float(np.mean(verdicts[round(window_s * 4 * rate_hz) :]))
+        assert quiet_share[0] <= share <= quiet_share[1], (scale, share)
+
+
 @pytest.mark.parametrize("rate_hz", [100, 200, 1000, 2000])
-def test_a_robot_that_sways_where_it_stands_rests_unless_it_vibrates(rate_hz):
-    """A wheeled robot's stop with a slow sway (0.3° at 1.5 Hz) begins a rest rotating;
-    the same stop with a 25 Hz vibration in the gyro (2 °/s: a rolling wheel, a running
-    motor; the specific force as still as before) does not, with ``rest_sway_max_hz``
-    (5, kind wheeled), and does without it: the vibration is all that tells a smooth
+@pytest.mark.parametrize(
+    "sway_deg, sway_hz, vibration_deg_s, vibration_hz",
+    [(0.3, 1.5, 2.0, 25.0), (0.5, 1.5, 0.5, 8.0)],
+    ids=["robot", "chair"],
+)
+def test_a_vehicle_that_sways_where_it_stands_rests_unless_it_vibrates(
+    rate_hz, sway_deg, sway_hz, vibration_deg_s, vibration_hz
+):
+    """A stop with a slow sway (a robot's 0.3°, a chair's 0.5°, at 1.5 Hz) begins a
+    rest rotating; the same stop with a vibration in the gyro (2 °/s at 25 Hz: a rolling
+    wheel, a running motor; 0.5 °/s at 8 Hz, a caster, under a sway of nine times its rate;
+    the specific force as still as before) does not, with ``rest_sway_max_hz`` (5, kinds
+    wheeled and chair), and does without it: the vibration is all that tells a smooth
     roll from a sway, and the filter's velocity test is left to refuse what passes."""
 
     def push(t):
         a = 0.3 if 4.0 <= t < 5.0 else -0.3 if 5.0 <= t < 6.0 else 0.0
         return np.array([a, 0.0, 0.0])
 
-    sway = _sine_sway(0.3, 1.5, 10.0, rate_hz)
+    sway = _sine_sway(sway_deg, sway_hz, 10.0, rate_hz)
     share = {}
     for vibrating in (False, True):
         s = synthetic.rotating(rate_hz, 6.0, sway, f_extra_n=push, **NOISE)
         t = (s.t_ns - s.t_ns[0]) * 1e-9
         if vibrating:
             # (from the stop on: at the alignment it would be the rest's noise)
-            s.omega_b[:, 0] += (t >= 6.0) * math.radians(2.0) * np.sin(2.0 * math.pi * 25.0 * t)
+            s.omega_b[:, 0] += (
+                (t >= 6.0)
+                * math.radians(vibration_deg_s)
+                * np.sin(2.0 * math.pi * vibration_hz * t)
+            )
         for hz in (5.0, None):
             eskf = EskfParams(
                 gravity_m_s2=G, rest_sway_max_rad=math.radians(3.0), rest_sway_max_hz=hz

@@ -295,9 +295,10 @@ class EskfParams:
         None,
         unit="Hz",
         gt=0,
-        doc="a sway is slower than this: a rotating zero velocity begins only with no more "
-        "of the gyro's rate above it than the stationary detector's rest tolerance allows "
-        "of its noise (a rolling wheel, a running motor vibrate faster); unset: the rate's "
+        doc="a rolling wheel or a running motor vibrates faster than this, a sway slower "
+        "(an octave below keeps 0.4 % of its mean square): a rotating zero velocity begins "
+        "only while the gyro's rate through a fourth-order Butterworth high pass at this "
+        "frequency is its rest noise's, within three standard errors; unset: the rate's "
         "frequency is not looked at",
     )
     speed_sigma_m_s: float | None = param(
@@ -397,6 +398,7 @@ VEHICLE_KINDS: dict[str, dict[str, bool | float]] = {
         "planar": True,
         "mag_tilt": False,
         "rest_sway_max_rad": _SWAY_MAX_RAD,
+        "rest_sway_max_hz": 5.0,
         "acc_excess_weight": 1.0,
         "rest_glide_max_s": 10.0,
     },
@@ -415,8 +417,9 @@ VEHICLE_KINDS: dict[str, dict[str, bool | float]] = {
 constraint; ``handheld`` a device that stays within arm's reach (zero-mean velocity, 0.5
 m/s; no steady acceleration for more than 0.5 s with the gyro quiet); ``chair`` a pushed
 chair on a floor (no vertical velocity; casters turn it any way; it may sway where it
-stands, so a rest may begin rotating; a gentle push may keep it rolling for some
-seconds, ``rest_glide_max_s`` 10 s); ``wheeled`` a robot on wheels that do not slip
+stands, so a rest may begin rotating, but only slowly: its casters' vibration above
+``rest_sway_max_hz`` 5 Hz tells a smooth roll from a sway; a gentle push may keep it
+rolling for some seconds, ``rest_glide_max_s`` 10 s); ``wheeled`` a robot on wheels that do not slip
 sideways (planar and non-holonomic, the IMU near the wheel axle; its motion controller
 may hold a speed for minutes, so a long glide is no sign of a stop; its accelerations
 are smooth and leave little unmodelled: ``[eskf] acc_rate_error`` 0.01, the chip's scale

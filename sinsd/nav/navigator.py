@@ -36,6 +36,7 @@ import dataclasses
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from typing import Final
 
 import numpy as np
 
@@ -199,67 +200,106 @@ class _Accumulator:
         return np.maximum(np.array(self.ss) / self.n - m * m, 0.0)
 
 
+_VIBRATION_Q: Final = (
+    1.0 / (2.0 * math.cos(math.pi / 8.0)),
+    1.0 / (2.0 * math.cos(3.0 * math.pi / 8.0)),
+)
+"""Quality factors of the vibration test's two biquads: a fourth-order Butterworth."""
+
+_VIBRATION_Z: Final = 3.0
+"""Standard errors of the rest noise's mean square above which the test sees vibration."""
+
+
 class _Vibration:
-    """The gyro's rate above ``hz`` (rad/s): a second-order high pass (two first-order
-    stages, poles at ``hz`` at the nominal sample period, so that a sway a few times
-    slower leaves a few percent of its rate), its mean square averaged over ``window_s``
-    (first order: the same in seconds at every rate). A constant (the bias) does not pass.
-    After a gap or a missed sample it starts again and says nothing for ``window_s``."""
+    """The gyro's rate above ``hz`` (rad/s): a fourth-order Butterworth high pass (two
+    biquads, bilinear with the corner at ``hz`` at the nominal sample period), its mean
+    square averaged over ``window_s`` (first order: the same in seconds at every rate).
+    A constant (the bias) does not pass. After a gap or a missed sample it starts again
+    and says nothing for ``window_s``."""
 
-    __slots__ = ("_a", "_a_w", "_age_s", "_dt_s", "_k", "_lp", "_ms", "_window_s", "gain")
+    __slots__ = (
+        "_a_w",
+        "_age_s",
+        "_c",
+        "_dt_s",
+        "_ms",
+        "_s",
+        "_tol_ms",
+        "_window_s",
+        "gain",
+    )
 
-    def __init__(self, hz: float, window_s: float, dt_s: float) -> None:
-        self._a = 1.0 - math.exp(-2.0 * math.pi * hz * dt_s)
-        self._k = 1.0 - self._a
+    def __init__(
+        self, hz: float, window_s: float, dt_s: float, noise_ms_rad2_s2: float, noise_n: int
+    ) -> None:
+        # (A corner near the Nyquist frequency would pass nothing: at most 0.4 × the rate.)
+        w = math.tan(math.pi * min(hz * dt_s, 0.4))
+        self._c = []
+        """Per biquad: b0 (b1 = −2 b0, b2 = b0), a1, a2."""
+        for q in _VIBRATION_Q:
+            n = 1.0 / (1.0 + w / q + w * w)
+            self._c.append((n, 2.0 * (w * w - 1.0) * n, (1.0 - w / q + w * w) * n))
+        self._s = [0.0] * 24
+        """Per axis and biquad: its last two inputs and outputs."""
         self._a_w = 1.0 - math.exp(-dt_s / window_s)
         self._dt_s, self._window_s = dt_s, window_s
-        self.gain = self._noise_gain(self._a)
+        self.gain = self._noise_gain()
         """What of a white rate noise's variance the high pass keeps."""
-        self._lp = [0.0] * 6
+        # The mean square of white noise through the high pass, averaged over N samples
+        # (3 axes each), has a relative spread √(2/3N); the noise itself was measured
+        # over ``noise_n`` samples.
+        a = self._a_w
+        spread = math.sqrt(2.0 / 3.0 * (a / (2.0 - a) + 1.0 / max(noise_n, 1)))
+        self._tol_ms = self.gain * noise_ms_rad2_s2 * (1.0 + _VIBRATION_Z * spread)
+        """The most of the mean square that is the rest noise's, rad²/s²."""
         self._ms = -1.0
         """The mean square, rad²/s² (−1: none yet)."""
         self._age_s = -1.0
         """Seconds since the high pass started (−1: not yet)."""
 
-    @staticmethod
-    def _noise_gain(a: float) -> float:
-        """Σh² of the two stages (stage gain a), from their impulse response."""
-        k, y1, y2, total, x = 1.0 - a, 0.0, 0.0, 0.0, 1.0
-        for _ in range(max(64, int(40.0 / a))):
-            h = x - y1
-            y1 += a * h
-            h = k * h - y2
-            y2 += a * h
-            total += (k * h) ** 2
-            x = 0.0
+    def _noise_gain(self) -> float:
+        """Σh², from the impulse response."""
+        total, x0, s = 0.0, 1.0, [0.0] * 8
+        for n in range(1 << 16):
+            x = self._stages(x0, s, 0)
+            x0 = 0.0
+            total += x * x
+            if n > 64 and x * x < 1e-16 * total:
+                break
         return total
+
+    def _stages(self, x: float, s: list[float], o: int) -> float:
+        """One input through the biquads, their state ``s[o : o + 8]``."""
+        for b0, a1, a2 in self._c:
+            x1, x2, y1, y2 = s[o], s[o + 1], s[o + 2], s[o + 3]
+            y = b0 * (x - 2.0 * x1 + x2) - a1 * y1 - a2 * y2
+            s[o], s[o + 1], s[o + 2], s[o + 3] = x, x1, y, y1
+            x = y
+            o += 4
+        return x
 
     def update(self, omega: tuple[float, float, float], restart: bool) -> None:
         """One gyro sample (rad/s); ``restart``: a gap or a missed sample before it."""
-        lp, a, k = self._lp, self._a, self._k
+        s = self._s
         if restart or self._age_s < 0.0:
-            lp[0], lp[1], lp[2] = omega
-            lp[3] = lp[4] = lp[5] = 0.0
+            # As if the rate had been this forever: nothing passes yet.
+            for i in range(3):
+                o = 8 * i
+                s[o : o + 8] = (omega[i], omega[i], 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
             self._ms, self._age_s = -1.0, 0.0
             return
         hf = 0.0
         for i in range(3):
-            x = omega[i] - lp[i]
-            lp[i] += a * x
-            x = k * x - lp[3 + i]
-            lp[3 + i] += a * x
-            x *= k
+            x = self._stages(omega[i], s, 8 * i)
             hf += x * x
         self._ms = hf if self._ms < 0.0 else self._ms + self._a_w * (hf - self._ms)
         self._age_s += self._dt_s
 
-    def quiet(self, noise_tol_rad_s: float) -> bool:
-        """Whether the mean square is within ``noise_tol_rad_s``² of white noise through
-        the high pass, after a window of samples since the start."""
-        return (
-            self._age_s >= self._window_s
-            and self._ms <= noise_tol_rad_s * noise_tol_rad_s * self.gain
-        )
+    def quiet(self) -> bool:
+        """Whether, after a window of samples since the start, the mean square is within
+        what the rest noise leaves through the high pass (``_VIBRATION_Z`` standard
+        errors above it)."""
+        return self._age_s >= self._window_s and self._ms <= self._tol_ms
 
 
 class Navigator:
@@ -308,7 +348,8 @@ class Navigator:
         self._nominal_dt_s = 0.0
         self._zupt_prev = False
         self._vibration: _Vibration | None = None
-        """The gyro's rate above ``rest_sway_max_hz`` (set at the alignment's end)."""
+        """The gyro's rate above ``rest_sway_max_hz`` against the alignment's rate noise
+        (set at its end)."""
         self._relearn_mag_gates = False
         self._filter_flags = NavFlags.ALIGNED
         """What the error-state filter did at its last step (samples between its steps)."""
@@ -703,8 +744,13 @@ class Navigator:
             self._zupt_prev = True
             e = p.eskf
             if e.rest_sway_max_rad > 0.0 and e.rest_sway_max_hz is not None:
+                rest = p.dead_reckoning.rest
                 self._vibration = _Vibration(
-                    e.rest_sway_max_hz, p.dead_reckoning.rest.window_s, self._nominal_dt_s
+                    e.rest_sway_max_hz,
+                    rest.window_s,
+                    self._nominal_dt_s,
+                    max(float(np.sum(w_var)), rest.gyro_floor_rad_s**2),
+                    self._acc_w.n,
                 )
         # Observation noise: rest AC RMS² mapped to angles, floored (see ArticleEkfParams).
         e = p.ekf
@@ -923,12 +969,12 @@ class Navigator:
         """Whether a zero velocity may begin while the gyro shows rotation: a sway, which
         rocks the body within ``rest_sway_max_rad`` over the detector's window and
         (``rest_sway_max_hz`` set) slowly: the gyro's rate above that frequency no more
-        than its rest noise allows (a rolling wheel or a running motor vibrates faster)."""
+        than its rest noise (a rolling wheel or a running motor vibrates faster)."""
         e, rest = self.params.eskf, self.dr.rest
         if e.rest_sway_max_rad <= 0.0 or rest.swing_rad > e.rest_sway_max_rad:
             return False
         v = self._vibration
-        return v is None or v.quiet(rest.gyro_rest_tol_rad_s)
+        return v is None or v.quiet()
 
     def _take_mag(self, t_ns: int) -> bool:
         """Whether a field sample is due at this step: not older than the age limit (else
