@@ -452,8 +452,9 @@ def test_the_vibration_test_is_a_butterworth_high_pass_at_any_rate(rate_hz):
     """The rotating begin's vibration test: its response is scipy's fourth-order
     Butterworth high pass at 5 Hz, so in seconds and hertz the same at 100 to 2000 Hz: a
     sway an octave below keeps under 0.5 % of its mean square, a vibration an octave
-    above over 95 %; white noise of the measured rest variance stays within its
-    tolerance, the same noise 50 % stronger does not."""
+    above over 95 %. Its noise is what it kept at a rest: the same white noise afterwards
+    is quiet, 50 % stronger it is not, and a sway at the rest (1° at 1 Hz, 30 times the
+    noise's rate) does not raise what it calls quiet."""
     from scipy import signal
 
     from sinsd.nav.navigator import _Vibration
@@ -462,12 +463,12 @@ def test_the_vibration_test_is_a_butterworth_high_pass_at_any_rate(rate_hz):
     b, a = signal.butter(4, hz, "highpass", fs=rate_hz)
     _, h = signal.freqz(b, a, worN=[2.5, 10.0], fs=rate_hz)
     _, h_noise = signal.freqz(b, a, worN=4096)
-    assert _Vibration(hz, window_s, dt, 1.0, 10**6).gain == pytest.approx(
+    assert _Vibration(hz, window_s, dt).gain == pytest.approx(
         float(np.mean(np.abs(h_noise) ** 2)), rel=1e-3
     )
     t = np.arange(round(20.0 * rate_hz)) * dt
     for f_hz, want in zip((2.5, 10.0), np.abs(h) ** 2, strict=True):
-        v = _Vibration(hz, window_s, dt, 1.0, 10**6)
+        v = _Vibration(hz, window_s, dt)
         ms = []
         for w in 0.3 + np.sin(2.0 * math.pi * f_hz * t):  # a bias does not pass
             v.update((float(w), 0.0, 0.0), False)
@@ -477,41 +478,91 @@ def test_the_vibration_test_is_a_butterworth_high_pass_at_any_rate(rate_hz):
     assert np.abs(h[0]) ** 2 < 0.005 and np.abs(h[1]) ** 2 > 0.95
     rng = np.random.default_rng(3)
     sigma = 0.01
-    n_align = round(3.0 * rate_hz)
-    for scale, quiet_share in ((1.0, (0.95, 1.0)), (1.5, (0.0, 0.05))):
-        v = _Vibration(hz, window_s, dt, 3 * sigma**2, n_align)
-        verdicts = []
-        for w in scale * rng.normal(0.0, sigma, (round(30.0 * rate_hz), 3)):
-            v.update((float(w[0]), float(w[1]), float(w[2])), False)
-            verdicts.append(v.quiet())
-        share = float(np.mean(verdicts[round(window_s * 4 * rate_hz) :]))
-        assert quiet_share[0] <= share <= quiet_share[1], (scale, share)
+    rest = rng.normal(0.0, sigma, (round(3.0 * rate_hz), 3))
+    t_rest = np.arange(len(rest)) * dt
+    for sway in (0.0, math.radians(1.0) * 2.0 * math.pi):
+        v = _Vibration(hz, window_s, dt)
+        for k, w in enumerate(rest):
+            wx = float(w[0]) + sway * math.cos(2.0 * math.pi * t_rest[k])
+            v.update((wx, float(w[1]), float(w[2])), False)
+            v.add_rest()
+        v.set_noise(0.0)
+        # Just above the margin: twice the tolerance's excess over the noise.
+        margin = v._tol_ms / (v._rest_sum / v._rest_n)
+        above = math.sqrt(1.0 + 2.0 * (margin - 1.0))
+        for scale, quiet_share in ((1.0, (0.95, 1.0)), (above, (0.0, 0.1)), (1.5, (0.0, 0.05))):
+            verdicts = []
+            for w in scale * rng.normal(0.0, sigma, (round(30.0 * rate_hz), 3)):
+                v.update((float(w[0]), float(w[1]), float(w[2])), False)
+                verdicts.append(v.quiet())
+            share = float(np.mean(verdicts[round(window_s * 4 * rate_hz) :]))
+            assert quiet_share[0] <= share <= quiet_share[1], (sway, scale, share)
+
+
+@pytest.mark.parametrize("rate_hz", [100, 2000])
+def test_the_vibration_test_says_nothing_until_it_has_settled_after_a_restart(rate_hz):
+    """After a gap the high pass starts from the rate as if it had been constant: a
+    constant passes nothing, and the test says nothing for two periods of its corner
+    and a window; a vibration of twice the tolerated mean square is refused from the
+    first verdict on (an average begun from one sample would let it in at times)."""
+    from sinsd.nav.navigator import _Vibration
+
+    hz, window_s, dt = 5.0, 0.25, 1.0 / rate_hz
+    rng = np.random.default_rng(5)
+    sigma = 0.01
+    v = _Vibration(hz, window_s, dt)
+    for w in rng.normal(0.0, sigma, (round(3.0 * rate_hz), 3)):
+        v.update((float(w[0]), float(w[1]), float(w[2])), False)
+        v.add_rest()
+    v.set_noise(0.0)
+    first_s = 2.0 / hz + window_s
+    v.update((0.02, -0.01, 0.03), True)
+    verdicts = []
+    for _ in range(round(2.0 * rate_hz)):
+        v.update((0.02, -0.01, 0.03), False)
+        verdicts.append(v.quiet())
+        assert v._ms < 1e-20
+    assert not any(verdicts[: round(first_s * rate_hz) - 1]) and all(verdicts[-10:])
+    # What a 25 Hz vibration adds: the tolerance's worth again, on top of the noise.
+    amp = math.sqrt(2.0 * v._tol_ms)
+    for trial in range(20):
+        v.update((0.0, 0.0, 0.0), True)
+        t0 = rng.uniform(0.0, 1.0)
+        for k in range(round(1.5 * rate_hz)):
+            n = rng.normal(0.0, sigma, 3)
+            vib = amp * math.sin(2.0 * math.pi * 25.0 * (t0 + k * dt))
+            v.update((float(n[0]) + vib, float(n[1]), float(n[2])), False)
+            assert not v.quiet(), (trial, k)
 
 
 @pytest.mark.parametrize("rate_hz", [100, 200, 1000, 2000])
 @pytest.mark.parametrize(
-    "sway_deg, sway_hz, vibration_deg_s, vibration_hz",
-    [(0.3, 1.5, 2.0, 25.0), (0.5, 1.5, 0.5, 8.0)],
-    ids=["robot", "chair"],
+    "sway_deg, sway_hz, vibration_deg_s, vibration_hz, swaying_alignment",
+    [(0.3, 1.5, 2.0, 25.0, False), (0.5, 1.5, 0.5, 8.0, False), (1.0, 1.5, 0.5, 8.0, True)],
+    ids=["robot", "chair", "chair swaying from the start"],
 )
 def test_a_vehicle_that_sways_where_it_stands_rests_unless_it_vibrates(
-    rate_hz, sway_deg, sway_hz, vibration_deg_s, vibration_hz
+    rate_hz, sway_deg, sway_hz, vibration_deg_s, vibration_hz, swaying_alignment
 ):
     """A stop with a slow sway (a robot's 0.3°, a chair's 0.5°, at 1.5 Hz) begins a
     rest rotating; the same stop with a vibration in the gyro (2 °/s at 25 Hz: a rolling
     wheel, a running motor; 0.5 °/s at 8 Hz, a caster, under a sway of nine times its rate;
     the specific force as still as before) does not, with ``rest_sway_max_hz`` (5, kinds
     wheeled and chair), and does without it: the vibration is all that tells a smooth
-    roll from a sway, and the filter's velocity test is left to refuse what passes."""
+    roll from a sway, and the filter's velocity test is left to refuse what passes. A
+    chair swaying 1° from the start, through its alignment, holds the same: the test's
+    noise is the alignment's rate through the same high pass, which the sway hardly
+    reaches (at 100 Hz half the variance of successive differences keeps 2 % of it)."""
 
     def push(t):
         a = 0.3 if 4.0 <= t < 5.0 else -0.3 if 5.0 <= t < 6.0 else 0.0
         return np.array([a, 0.0, 0.0])
 
-    sway = _sine_sway(sway_deg, sway_hz, 10.0, rate_hz)
+    rest_s = 0.0 if swaying_alignment else 6.0
+    sway = _sine_sway(sway_deg, sway_hz, 16.0 - rest_s, rate_hz)
     share = {}
     for vibrating in (False, True):
-        s = synthetic.rotating(rate_hz, 6.0, sway, f_extra_n=push, **NOISE)
+        s = synthetic.rotating(rate_hz, rest_s, sway, f_extra_n=push, **NOISE)
         t = (s.t_ns - s.t_ns[0]) * 1e-9
         if vibrating:
             # (from the stop on: at the alignment it would be the rest's noise)

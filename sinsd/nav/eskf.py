@@ -297,9 +297,11 @@ class EskfParams:
         gt=0,
         doc="a rolling wheel or a running motor vibrates faster than this, a sway slower "
         "(an octave below keeps 0.4 % of its mean square): a rotating zero velocity begins "
-        "only while the gyro's rate through a fourth-order Butterworth high pass at this "
-        "frequency is its rest noise's, within three standard errors; unset: the rate's "
-        "frequency is not looked at",
+        "only while the mean square of the gyro's rate through a fourth-order Butterworth "
+        "high pass at this frequency (at most 0.4 × the IMU rate) is the alignment's "
+        "through the same filter, within three standard errors, and not within two "
+        "periods and a detector window after a gap; unset: the rate's frequency is not "
+        "looked at",
     )
     speed_sigma_m_s: float | None = param(
         None,

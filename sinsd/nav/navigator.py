@@ -209,49 +209,62 @@ _VIBRATION_Q: Final = (
 _VIBRATION_Z: Final = 3.0
 """Standard errors of the rest noise's mean square above which the test sees vibration."""
 
+_VIBRATION_SETTLE_CYCLES: Final = 2.0
+"""Periods of the corner frequency the high pass is given to settle after a start (its
+slowest pole decays by e in 0.4 of one)."""
+
 
 class _Vibration:
     """The gyro's rate above ``hz`` (rad/s): a fourth-order Butterworth high pass (two
-    biquads, bilinear with the corner at ``hz`` at the nominal sample period), its mean
-    square averaged over ``window_s`` (first order: the same in seconds at every rate).
-    A constant (the bias) does not pass. After a gap or a missed sample it starts again
-    and says nothing for ``window_s``."""
+    biquads, bilinear with the corner at ``hz`` at the sample period ``dt_s``, at most
+    0.4 × the rate), its mean square averaged over ``window_s`` (first order, the same
+    in seconds at every rate). A constant (the bias) does not pass. After a start, a gap
+    or a missed sample it starts again: it settles for two periods of ``hz``, then
+    averages, and says nothing until a window of samples is in. Its noise is what it
+    averaged at a rest (``add_rest``, ``set_noise``): a slow sway there hardly passes, a
+    motor's vibration does."""
 
     __slots__ = (
         "_a_w",
         "_age_s",
-        "_c",
+        "_b0",
+        "_b1",
         "_dt_s",
         "_ms",
+        "_p0",
+        "_p1",
+        "_rest_n",
+        "_rest_sum",
         "_s",
+        "_settle_s",
+        "_sum",
         "_tol_ms",
+        "_weight",
         "_window_s",
         "gain",
     )
 
-    def __init__(
-        self, hz: float, window_s: float, dt_s: float, noise_ms_rad2_s2: float, noise_n: int
-    ) -> None:
-        # (A corner near the Nyquist frequency would pass nothing: at most 0.4 × the rate.)
+    def __init__(self, hz: float, window_s: float, dt_s: float) -> None:
+        # (A corner near the Nyquist frequency would pass nothing.)
         w = math.tan(math.pi * min(hz * dt_s, 0.4))
-        self._c = []
-        """Per biquad: b0 (b1 = −2 b0, b2 = b0), a1, a2."""
+        coeffs = []
         for q in _VIBRATION_Q:
             n = 1.0 / (1.0 + w / q + w * w)
-            self._c.append((n, 2.0 * (w * w - 1.0) * n, (1.0 - w / q + w * w) * n))
+            coeffs.append((n, (2.0 * (w * w - 1.0) * n, (1.0 - w / q + w * w) * n)))
+        # Per biquad b0 (b1 = −2 b0, b2 = b0) and its poles' a1, a2.
+        (self._b0, self._p0), (self._b1, self._p1) = coeffs
         self._s = [0.0] * 24
         """Per axis and biquad: its last two inputs and outputs."""
         self._a_w = 1.0 - math.exp(-dt_s / window_s)
         self._dt_s, self._window_s = dt_s, window_s
+        self._settle_s = _VIBRATION_SETTLE_CYCLES / hz
         self.gain = self._noise_gain()
         """What of a white rate noise's variance the high pass keeps."""
-        # The mean square of white noise through the high pass, averaged over N samples
-        # (3 axes each), has a relative spread √(2/3N); the noise itself was measured
-        # over ``noise_n`` samples.
-        a = self._a_w
-        spread = math.sqrt(2.0 / 3.0 * (a / (2.0 - a) + 1.0 / max(noise_n, 1)))
-        self._tol_ms = self.gain * noise_ms_rad2_s2 * (1.0 + _VIBRATION_Z * spread)
-        """The most of the mean square that is the rest noise's, rad²/s²."""
+        self._tol_ms = -1.0
+        """The most of the mean square that is the rest noise's, rad²/s² (−1: not set)."""
+        self._rest_sum, self._rest_n = 0.0, 0
+        self._sum = self._weight = 0.0
+        """The average's sum and its weight (the weight of a sum that started at 0)."""
         self._ms = -1.0
         """The mean square, rad²/s² (−1: none yet)."""
         self._age_s = -1.0
@@ -259,24 +272,27 @@ class _Vibration:
 
     def _noise_gain(self) -> float:
         """Σh², from the impulse response."""
-        total, x0, s = 0.0, 1.0, [0.0] * 8
+        total, x = 0.0, 1.0
+        s = [0.0] * 8
         for n in range(1 << 16):
-            x = self._stages(x0, s, 0)
-            x0 = 0.0
-            total += x * x
-            if n > 64 and x * x < 1e-16 * total:
+            y = self._axis(x, s, 0)
+            x = 0.0
+            total += y * y
+            if n > 64 and abs(s[6]) + abs(s[7]) < 1e-9 * math.sqrt(total):
                 break
         return total
 
-    def _stages(self, x: float, s: list[float], o: int) -> float:
-        """One input through the biquads, their state ``s[o : o + 8]``."""
-        for b0, a1, a2 in self._c:
-            x1, x2, y1, y2 = s[o], s[o + 1], s[o + 2], s[o + 3]
-            y = b0 * (x - 2.0 * x1 + x2) - a1 * y1 - a2 * y2
-            s[o], s[o + 1], s[o + 2], s[o + 3] = x, x1, y, y1
-            x = y
-            o += 4
-        return x
+    def _axis(self, x: float, s: list[float], o: int) -> float:
+        """One input through both biquads, their state ``s[o : o + 8]``."""
+        x1, x2, y1, y2 = s[o], s[o + 1], s[o + 2], s[o + 3]
+        a1, a2 = self._p0
+        y = self._b0 * (x - 2.0 * x1 + x2) - a1 * y1 - a2 * y2
+        s[o], s[o + 1], s[o + 2], s[o + 3] = x, x1, y, y1
+        x1, x2, z1, z2 = s[o + 4], s[o + 5], s[o + 6], s[o + 7]
+        a1, a2 = self._p1
+        z = self._b1 * (y - 2.0 * x1 + x2) - a1 * z1 - a2 * z2
+        s[o + 4], s[o + 5], s[o + 6], s[o + 7] = y, x1, z, z1
+        return z
 
     def update(self, omega: tuple[float, float, float], restart: bool) -> None:
         """One gyro sample (rad/s); ``restart``: a gap or a missed sample before it."""
@@ -286,20 +302,47 @@ class _Vibration:
             for i in range(3):
                 o = 8 * i
                 s[o : o + 8] = (omega[i], omega[i], 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+            self._sum = self._weight = 0.0
             self._ms, self._age_s = -1.0, 0.0
             return
-        hf = 0.0
-        for i in range(3):
-            x = self._stages(omega[i], s, 8 * i)
-            hf += x * x
-        self._ms = hf if self._ms < 0.0 else self._ms + self._a_w * (hf - self._ms)
+        x, y, z = (
+            self._axis(omega[0], s, 0),
+            self._axis(omega[1], s, 8),
+            self._axis(omega[2], s, 16),
+        )
         self._age_s += self._dt_s
+        if self._age_s < self._settle_s:
+            return
+        a = self._a_w
+        self._sum += a * (x * x + y * y + z * z - self._sum)
+        self._weight += a * (1.0 - self._weight)
+        self._ms = self._sum / self._weight
+
+    def _averaged(self) -> bool:
+        """A window of samples is in the average."""
+        return self._age_s >= self._settle_s + self._window_s
+
+    def add_rest(self) -> None:
+        """Count the mean square as the rest's (once a window of samples is in)."""
+        if self._averaged():
+            self._rest_sum += self._ms
+            self._rest_n += 1
+
+    def set_noise(self, floor_ms_rad2_s2: float) -> None:
+        """The rest noise: the mean of what ``add_rest`` counted, at least what the high
+        pass keeps of white noise of ``floor_ms_rad2_s2`` (rad²/s²)."""
+        n = self._rest_n
+        noise = max(self._rest_sum / n if n else 0.0, self.gain * floor_ms_rad2_s2)
+        # The average over the window of a sum of 3 squares of nearly white noise spreads
+        # by √(2/3 · a/(2 − a)) of its mean, the rest's mean of it by √(2/3n).
+        a = self._a_w
+        spread = math.sqrt(2.0 / 3.0 * (a / (2.0 - a) + 1.0 / max(n, 1)))
+        self._tol_ms = noise * (1.0 + _VIBRATION_Z * spread)
 
     def quiet(self) -> bool:
-        """Whether, after a window of samples since the start, the mean square is within
-        what the rest noise leaves through the high pass (``_VIBRATION_Z`` standard
-        errors above it)."""
-        return self._age_s >= self._window_s and self._ms <= self._tol_ms
+        """Whether, with a window of samples in the average, the mean square is within
+        the rest noise's (``_VIBRATION_Z`` standard errors above it)."""
+        return self._averaged() and 0.0 <= self._ms <= self._tol_ms
 
 
 class Navigator:
@@ -552,8 +595,28 @@ class Navigator:
         sums[10] += t * t
         self._acc_w.add(self._omega_b)
         self._acc_f.add(self._f_b)
+        self._align_vibration(duration_s)
         if duration_s >= p.align_max_s:
             self._finish_alignment(duration_s)
+
+    def _align_vibration(self, duration_s: float) -> None:
+        """The vibration test over the rest, from its tenth sample on (the sample period
+        measured over the first ones)."""
+        e = self.params.eskf
+        if not self._eskf or e.rest_sway_max_rad <= 0.0 or e.rest_sway_max_hz is None:
+            return
+        v = self._align_vib
+        if v is None:
+            n = self._acc_w.n
+            if n < 10:
+                return
+            v = self._align_vib = _Vibration(
+                e.rest_sway_max_hz,
+                self.params.dead_reckoning.rest.window_s,
+                duration_s / (n - 1),
+            )
+        v.update(self._omega_raw_b, self._missed)
+        v.add_rest()
 
     def _start_align_sums(self) -> None:
         self._align_angle = [0.0, 0.0, 0.0]
@@ -566,6 +629,8 @@ class Navigator:
         self._align_prev = (np.zeros(3), np.zeros(3))
         self._align_f_lp = np.zeros(3)
         """The specific force low-passed over ``align_acc_tau_s``, m/s²."""
+        self._align_vib: _Vibration | None = None
+        """The vibration test over the rest (``rest_sway_max_hz`` set): its noise."""
 
     def _align_detrended(self, mw: np.ndarray) -> tuple[list[float], list[float]]:
         """The integrated angle less the mean rate's line (bias drift), per axis: its
@@ -743,15 +808,10 @@ class Navigator:
             self._ins_invalid = False
             self._zupt_prev = True
             e = p.eskf
-            if e.rest_sway_max_rad > 0.0 and e.rest_sway_max_hz is not None:
-                rest = p.dead_reckoning.rest
-                self._vibration = _Vibration(
-                    e.rest_sway_max_hz,
-                    rest.window_s,
-                    self._nominal_dt_s,
-                    max(float(np.sum(w_var)), rest.gyro_floor_rad_s**2),
-                    self._acc_w.n,
-                )
+            v = self._align_vib
+            if v is not None:
+                v.set_noise(p.dead_reckoning.rest.gyro_floor_rad_s**2)
+            self._vibration = v
         # Observation noise: rest AC RMS² mapped to angles, floored (see ArticleEkfParams).
         e = p.ekf
         tilt_var = max(e.obs_tilt_sigma_rad**2, float(np.sum(f_var)) * (2.0 / 3.0) / (g * g))
