@@ -447,14 +447,20 @@ def _sine_sway(amplitude_deg: float, hz: float, seconds: float, rate_hz: float) 
     return [(1.0 / rate_hz, [x, 0.5 * x, 0.0]) for x in c]
 
 
+def _vibration_tolerance(v) -> float:
+    """The vibration test's tolerated mean square once long averaged, rad²/s²."""
+    a = v._a_w
+    return v._noise_ms * (1.0 + 3.0 * math.sqrt(2.0 / 3.0 * a / (2.0 - a) + v._noise_rel_var))
+
+
 @pytest.mark.parametrize("rate_hz", [100, 400, 2000])
 def test_the_vibration_test_is_a_butterworth_high_pass_at_any_rate(rate_hz):
     """The rotating begin's vibration test: its response is scipy's fourth-order
     Butterworth high pass at 5 Hz, so in seconds and hertz the same at 100 to 2000 Hz: a
     sway an octave below keeps under 0.5 % of its mean square, a vibration an octave
     above over 95 %. Its noise is what it kept at a rest: the same white noise afterwards
-    is quiet, 50 % stronger it is not, and a sway at the rest (1° at 1 Hz, 30 times the
-    noise's rate) does not raise what it calls quiet."""
+    is quiet, 50 % stronger it is not, and a sway at the rest (1° at 1.5 Hz, 16 times the
+    noise in amplitude) does not raise what it calls quiet."""
     from scipy import signal
 
     from sinsd.nav.navigator import _Vibration
@@ -480,15 +486,15 @@ def test_the_vibration_test_is_a_butterworth_high_pass_at_any_rate(rate_hz):
     sigma = 0.01
     rest = rng.normal(0.0, sigma, (round(3.0 * rate_hz), 3))
     t_rest = np.arange(len(rest)) * dt
-    for sway in (0.0, math.radians(1.0) * 2.0 * math.pi):
+    for sway in (0.0, math.radians(1.0) * 2.0 * math.pi * 1.5):
         v = _Vibration(hz, window_s, dt)
         for k, w in enumerate(rest):
-            wx = float(w[0]) + sway * math.cos(2.0 * math.pi * t_rest[k])
+            wx = float(w[0]) + sway * math.cos(2.0 * math.pi * 1.5 * t_rest[k])
             v.update((wx, float(w[1]), float(w[2])), False)
             v.add_rest()
-        v.set_noise(0.0)
+        v.set_noise(0.0, 0.0)
         # Just above the margin: twice the tolerance's excess over the noise.
-        margin = v._tol_ms / (v._rest_sum / v._rest_n)
+        margin = _vibration_tolerance(v) / (v._rest_sum / v._rest_n)
         above = math.sqrt(1.0 + 2.0 * (margin - 1.0))
         for scale, quiet_share in ((1.0, (0.95, 1.0)), (above, (0.0, 0.1)), (1.5, (0.0, 0.05))):
             verdicts = []
@@ -503,8 +509,9 @@ def test_the_vibration_test_is_a_butterworth_high_pass_at_any_rate(rate_hz):
 def test_the_vibration_test_says_nothing_until_it_has_settled_after_a_restart(rate_hz):
     """After a gap the high pass starts from the rate as if it had been constant: a
     constant passes nothing, and the test says nothing for two periods of its corner
-    and a window; a vibration of twice the tolerated mean square is refused from the
-    first verdict on (an average begun from one sample would let it in at times)."""
+    and a window; a vibration of three times the tolerated mean square is refused from
+    the first verdict on (an average begun from one sample would let it in at times; the
+    first verdicts' margin is as wide as their fewer samples leave it)."""
     from sinsd.nav.navigator import _Vibration
 
     hz, window_s, dt = 5.0, 0.25, 1.0 / rate_hz
@@ -514,7 +521,7 @@ def test_the_vibration_test_says_nothing_until_it_has_settled_after_a_restart(ra
     for w in rng.normal(0.0, sigma, (round(3.0 * rate_hz), 3)):
         v.update((float(w[0]), float(w[1]), float(w[2])), False)
         v.add_rest()
-    v.set_noise(0.0)
+    v.set_noise(0.0, 0.0)
     first_s = 2.0 / hz + window_s
     v.update((0.02, -0.01, 0.03), True)
     verdicts = []
@@ -523,8 +530,8 @@ def test_the_vibration_test_says_nothing_until_it_has_settled_after_a_restart(ra
         verdicts.append(v.quiet())
         assert v._ms < 1e-20
     assert not any(verdicts[: round(first_s * rate_hz) - 1]) and all(verdicts[-10:])
-    # What a 25 Hz vibration adds: the tolerance's worth again, on top of the noise.
-    amp = math.sqrt(2.0 * v._tol_ms)
+    # What a 25 Hz vibration adds: twice the tolerance's worth, on top of the noise.
+    amp = math.sqrt(4.0 * _vibration_tolerance(v))
     for trial in range(20):
         v.update((0.0, 0.0, 0.0), True)
         t0 = rng.uniform(0.0, 1.0)
@@ -552,7 +559,8 @@ def test_a_vehicle_that_sways_where_it_stands_rests_unless_it_vibrates(
     roll from a sway, and the filter's velocity test is left to refuse what passes. A
     chair swaying 1° from the start, through its alignment, holds the same: the test's
     noise is the alignment's rate through the same high pass, which the sway hardly
-    reaches (at 100 Hz half the variance of successive differences keeps 2 % of it)."""
+    reaches (at 100 Hz half the variance of successive differences keeps 0.4 % of its
+    mean square, several times the noise)."""
 
     def push(t):
         a = 0.3 if 4.0 <= t < 5.0 else -0.3 if 5.0 <= t < 6.0 else 0.0

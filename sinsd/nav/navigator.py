@@ -209,6 +209,9 @@ _VIBRATION_Q: Final = (
 _VIBRATION_Z: Final = 3.0
 """Standard errors of the rest noise's mean square above which the test sees vibration."""
 
+_VIBRATION_PERIOD_SAMPLES: Final = 9
+"""Intervals at the start of a rest whose median is the vibration test's sample period."""
+
 _VIBRATION_SETTLE_CYCLES: Final = 2.0
 """Periods of the corner frequency the high pass is given to settle after a start (its
 slowest pole decays by e in 0.4 of one)."""
@@ -231,6 +234,8 @@ class _Vibration:
         "_b1",
         "_dt_s",
         "_ms",
+        "_noise_ms",
+        "_noise_rel_var",
         "_p0",
         "_p1",
         "_rest_n",
@@ -238,8 +243,8 @@ class _Vibration:
         "_s",
         "_settle_s",
         "_sum",
-        "_tol_ms",
         "_weight",
+        "_weight2",
         "_window_s",
         "gain",
     )
@@ -260,11 +265,13 @@ class _Vibration:
         self._settle_s = _VIBRATION_SETTLE_CYCLES / hz
         self.gain = self._noise_gain()
         """What of a white rate noise's variance the high pass keeps."""
-        self._tol_ms = -1.0
-        """The most of the mean square that is the rest noise's, rad²/s² (−1: not set)."""
+        self._noise_ms = -1.0
+        """The rest noise's mean square through the high pass, rad²/s² (−1: not set)."""
+        self._noise_rel_var = 0.0
         self._rest_sum, self._rest_n = 0.0, 0
-        self._sum = self._weight = 0.0
-        """The average's sum and its weight (the weight of a sum that started at 0)."""
+        self._sum = self._weight = self._weight2 = 0.0
+        """The average's sum, its weight and the sum of its weights' squares (of a sum
+        that started at 0)."""
         self._ms = -1.0
         """The mean square, rad²/s² (−1: none yet)."""
         self._age_s = -1.0
@@ -302,7 +309,7 @@ class _Vibration:
             for i in range(3):
                 o = 8 * i
                 s[o : o + 8] = (omega[i], omega[i], 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
-            self._sum = self._weight = 0.0
+            self._sum = self._weight = self._weight2 = 0.0
             self._ms, self._age_s = -1.0, 0.0
             return
         x, y, z = (
@@ -316,6 +323,8 @@ class _Vibration:
         a = self._a_w
         self._sum += a * (x * x + y * y + z * z - self._sum)
         self._weight += a * (1.0 - self._weight)
+        k = 1.0 - a
+        self._weight2 = k * k * self._weight2 + a * a
         self._ms = self._sum / self._weight
 
     def _averaged(self) -> bool:
@@ -328,21 +337,26 @@ class _Vibration:
             self._rest_sum += self._ms
             self._rest_n += 1
 
-    def set_noise(self, floor_ms_rad2_s2: float) -> None:
-        """The rest noise: the mean of what ``add_rest`` counted, at least what the high
-        pass keeps of white noise of ``floor_ms_rad2_s2`` (rad²/s²)."""
+    def set_noise(self, fallback_ms_rad2_s2: float, floor_ms_rad2_s2: float) -> None:
+        """The rest noise: the mean of what ``add_rest`` counted (a rest too short to
+        average: what the high pass keeps of white noise of ``fallback_ms_rad2_s2``), at
+        least what it keeps of white noise of ``floor_ms_rad2_s2`` (rad²/s²)."""
         n = self._rest_n
-        noise = max(self._rest_sum / n if n else 0.0, self.gain * floor_ms_rad2_s2)
-        # The average over the window of a sum of 3 squares of nearly white noise spreads
-        # by √(2/3 · a/(2 − a)) of its mean, the rest's mean of it by √(2/3n).
-        a = self._a_w
-        spread = math.sqrt(2.0 / 3.0 * (a / (2.0 - a) + 1.0 / max(n, 1)))
-        self._tol_ms = noise * (1.0 + _VIBRATION_Z * spread)
+        mean = self._rest_sum / n if n else self.gain * fallback_ms_rad2_s2
+        self._noise_ms = max(mean, self.gain * floor_ms_rad2_s2)
+        # The rest's mean of a sum of 3 squares of nearly white noise spreads by √(2/3n).
+        self._noise_rel_var = 2.0 / 3.0 / max(n, 1)
 
     def quiet(self) -> bool:
         """Whether, with a window of samples in the average, the mean square is within
-        the rest noise's (``_VIBRATION_Z`` standard errors above it)."""
-        return self._averaged() and 0.0 <= self._ms <= self._tol_ms
+        the rest noise's, ``_VIBRATION_Z`` standard errors above it: of the rest's mean,
+        and of this average (by its weights, √(2/3 Σw²)/Σw of its mean: wider just after
+        a start, √(2/3 · a/(2 − a)) once long averaged)."""
+        if not self._averaged() or self._noise_ms < 0.0:
+            return False
+        w = self._weight
+        spread = math.sqrt(2.0 / 3.0 * self._weight2 / (w * w) + self._noise_rel_var)
+        return self._ms <= self._noise_ms * (1.0 + _VIBRATION_Z * spread)
 
 
 class Navigator:
@@ -391,6 +405,7 @@ class Navigator:
         self._nominal_dt_s = 0.0
         self._zupt_prev = False
         self._vibration: _Vibration | None = None
+        self._vib_t_ns = -1
         """The gyro's rate above ``rest_sway_max_hz`` against the alignment's rate noise
         (set at its end)."""
         self._relearn_mag_gates = False
@@ -482,6 +497,7 @@ class Navigator:
         self._mag_pending = False
         self._det_t_ns = -1
         self._det_bias_stale = True
+        self._vibration = None
         self.dr.reset()
         self.solution.q_nb[:] = quat.IDENTITY
         self.solution.omega_b_rad_s[:] = 0.0
@@ -595,27 +611,31 @@ class Navigator:
         sums[10] += t * t
         self._acc_w.add(self._omega_b)
         self._acc_f.add(self._f_b)
-        self._align_vibration(duration_s)
+        self._align_vibration(dt_ns, t_ns)
         if duration_s >= p.align_max_s:
             self._finish_alignment(duration_s)
 
-    def _align_vibration(self, duration_s: float) -> None:
-        """The vibration test over the rest, from its tenth sample on (the sample period
-        measured over the first ones)."""
+    def _align_vibration(self, dt_ns: int, t_ns: int) -> None:
+        """The vibration test over the rest, from its tenth sample on (its sample period
+        the median of the first intervals, which a lost sample does not move)."""
         e = self.params.eskf
         if not self._eskf or e.rest_sway_max_rad <= 0.0 or e.rest_sway_max_hz is None:
             return
         v = self._align_vib
         if v is None:
-            n = self._acc_w.n
-            if n < 10:
+            dts = self._align_dts
+            if len(dts) < _VIBRATION_PERIOD_SAMPLES:
+                if dt_ns > 0:
+                    dts.append(dt_ns)
                 return
+            dts.sort()
             v = self._align_vib = _Vibration(
                 e.rest_sway_max_hz,
                 self.params.dead_reckoning.rest.window_s,
-                duration_s / (n - 1),
+                dts[len(dts) // 2] * 1e-9,
             )
-        v.update(self._omega_raw_b, self._missed)
+        self._vib_t_ns = t_ns
+        v.update(self._omega_raw_b, dt_ns * 1e-9 > self.params.max_gap_s or self._missed)
         v.add_rest()
 
     def _start_align_sums(self) -> None:
@@ -631,6 +651,8 @@ class Navigator:
         """The specific force low-passed over ``align_acc_tau_s``, m/s²."""
         self._align_vib: _Vibration | None = None
         """The vibration test over the rest (``rest_sway_max_hz`` set): its noise."""
+        self._align_dts: list[int] = []
+        """The rest's first sample intervals, ns (the vibration test's period)."""
 
     def _align_detrended(self, mw: np.ndarray) -> tuple[list[float], list[float]]:
         """The integrated angle less the mean rate's line (bias drift), per axis: its
@@ -807,10 +829,9 @@ class Navigator:
             )
             self._ins_invalid = False
             self._zupt_prev = True
-            e = p.eskf
             v = self._align_vib
             if v is not None:
-                v.set_noise(p.dead_reckoning.rest.gyro_floor_rad_s**2)
+                v.set_noise(float(np.sum(w_var)), p.dead_reckoning.rest.gyro_floor_rad_s**2)
             self._vibration = v
         # Observation noise: rest AC RMS² mapped to angles, floored (see ArticleEkfParams).
         e = p.ekf
@@ -960,8 +981,9 @@ class Navigator:
                 dr.rest.set_gyro_bias(ins.b_g)
                 self._det_bias_stale = False
             dr.detect(t_ns, self._omega_raw_b, self._f_raw_b)
-            if self._vibration is not None:
-                self._vibration.update(self._omega_raw_b, dt_s > p.max_gap_s or self._missed)
+        if self._vibration is not None and self._vib_t_ns != t_ns:
+            self._vib_t_ns = t_ns
+            self._vibration.update(self._omega_raw_b, dt_s > p.max_gap_s or self._missed)
         ins.integrate(dt_s, self._omega_raw_b, self._f_raw_b)
         gap = dt_s > p.max_gap_s
         if not (gap or self._missed or ins.due()):
