@@ -393,6 +393,9 @@ VEHICLE_KEYS = (
 _SWAY_MAX_RAD = 3.0 * DEG
 """How far a vehicle standing on its wheels or casters sways over the detector's window."""
 
+_SWAY_MAX_HZ = 5.0
+"""What its wheels' or casters' vibration is faster than, and its sway slower."""
+
 VEHICLE_KINDS: dict[str, dict[str, bool | float]] = {
     "generic": {},
     "handheld": {"speed_sigma_m_s": 0.5, "rest_acc_max_s": 0.5},
@@ -400,7 +403,7 @@ VEHICLE_KINDS: dict[str, dict[str, bool | float]] = {
         "planar": True,
         "mag_tilt": False,
         "rest_sway_max_rad": _SWAY_MAX_RAD,
-        "rest_sway_max_hz": 5.0,
+        "rest_sway_max_hz": _SWAY_MAX_HZ,
         "acc_excess_weight": 1.0,
         "rest_glide_max_s": 10.0,
     },
@@ -412,7 +415,7 @@ VEHICLE_KINDS: dict[str, dict[str, bool | float]] = {
         "rest_glide_max_s": 600.0,
         "acc_rate_error": 0.01,
         "rest_sway_max_rad": _SWAY_MAX_RAD,
-        "rest_sway_max_hz": 5.0,
+        "rest_sway_max_hz": _SWAY_MAX_HZ,
     },
 }
 """What ``[vehicle] kind`` presets over the defaults (keys left unset): ``generic`` no
@@ -421,16 +424,15 @@ m/s; no steady acceleration for more than 0.5 s with the gyro quiet); ``chair`` 
 chair on a floor (no vertical velocity; casters turn it any way; it may sway where it
 stands, so a rest may begin rotating, but only slowly: its casters' vibration above
 ``rest_sway_max_hz`` 5 Hz tells a smooth roll from a sway; a gentle push may keep it
-rolling for some seconds, ``rest_glide_max_s`` 10 s); ``wheeled`` a robot on wheels that do not slip
-sideways (planar and non-holonomic, the IMU near the wheel axle; its motion controller
-may hold a speed for minutes, so a long glide is no sign of a stop; its accelerations
-are smooth and leave little unmodelled: ``[eskf] acc_rate_error`` 0.01, the chip's scale
-factor and misalignment, where a hand's or a pusher's motion needs the default 0.1; it
-may sway where it stands, so a rest may begin rotating within 3°, but only slowly: a
-rolling wheel's or a running motor's vibration, above ``rest_sway_max_hz`` 5 Hz, is what
-tells a smooth roll from a sway). Both vehicles' lasting horizontal accelerations weigh
-the gravity down; a kind may preset ``[eskf]`` keys too, and a value the file gives
-wins."""
+rolling for some seconds, ``rest_glide_max_s`` 10 s); ``wheeled`` a robot on wheels
+that do not slip sideways (planar and non-holonomic, the IMU near the wheel axle; its
+motion controller may hold a speed for minutes, so a long glide is no sign of a stop;
+its accelerations are smooth and leave little unmodelled: ``[eskf] acc_rate_error``
+0.01, the chip's scale factor and misalignment, where a hand's or a pusher's motion
+needs the default 0.1; it sways and rotates its rests as a chair does, within 3° and
+slowly, its wheels' or motor's vibration above 5 Hz telling a roll from a sway). Both
+vehicles' lasting horizontal accelerations weigh the gravity down; a kind may preset
+``[eskf]`` keys too, and a value the file gives wins."""
 
 
 def _dot(a: np.ndarray, b: np.ndarray) -> float:

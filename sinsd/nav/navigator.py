@@ -405,9 +405,11 @@ class Navigator:
         self._nominal_dt_s = 0.0
         self._zupt_prev = False
         self._vibration: _Vibration | None = None
-        self._vib_t_ns = -1
         """The gyro's rate above ``rest_sway_max_hz`` against the alignment's rate noise
         (set at its end)."""
+        self._vib_t_ns = -1
+        """The last sample the vibration test took (the one that ends an alignment is
+        navigated after the detector has seen it)."""
         self._relearn_mag_gates = False
         self._filter_flags = NavFlags.ALIGNED
         """What the error-state filter did at its last step (samples between its steps)."""
