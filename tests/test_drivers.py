@@ -119,11 +119,15 @@ class FakeDrdy:
         self.seq = 0
         self.emitted_seq = 0
         self.drop_next = 0
+        self.held = False
+        """Edges (and the chip's samples) fall due but are not produced: a world behind."""
         self._r, self._w = os.pipe()
         os.set_blocking(self._r, False)
         self.closed = False
 
     def _catch_up(self) -> None:
+        if self.held:
+            return
         for _ in range(100_000):
             t = self.schedule()
             if t is None or t > self.clock.t_ns:
@@ -161,6 +165,13 @@ class FakeDrdy:
             return bool(self.pending)
         self.clock.t_ns = end
         return False
+
+    def glitch(self, t_ns: int) -> None:
+        """A spurious edge at ``t_ns`` (noise on the line): no sample goes with it."""
+        self.seq += 1
+        self.pending.append(Edge(t_ns, self.seq, self.seq - self.emitted_seq - 1))
+        self.emitted_seq = self.seq
+        os.write(self._w, b"x")
 
     def close(self) -> None:
         if not self.closed:
@@ -681,6 +692,70 @@ def test_adis_read_next_matches_an_edge_that_arrives_while_reading(
     s = dev.read_next(0.01)
     assert s is not None and s.missed == 0 and s.t_ns == nxt
     assert dev.stats.stale_samples == 0 and dev.stats.unmatched_edges == 0
+    world.drdy.close()
+
+
+def test_adis_read_next_first_sample_takes_the_edges_that_came_while_reading(
+    imu_model: Adis16470Model, clock: FakeClock
+) -> None:
+    """The first sample at a setting has no DATA_CNTR step. Edges stamped before its
+    burst but delivered during it (a world, or an interrupt, catching up) are its own:
+    it takes the newest, and every later sample still gets its own edge."""
+    world = AdisWorld(clock, imu_model)
+
+    class CatchUp:
+        armed = False
+
+        def transfer(self, tx: bytes) -> bytes:
+            if self.armed and tx[:2] == b"\x68\x00":
+                self.armed = False
+                world.drdy.held = False
+                world.drdy._catch_up()
+            return imu_model.transfer(tx)
+
+    bus = CatchUp()
+    dev = Adis16470(bus, drdy=world.drdy, sleep=clock.sleep, clock_ns=clock)
+    dev.probe()
+    dev.configure(1000.0)
+    world.next_ns = clock.t_ns + world.period_ns()
+    clock.sleep(0.0035)
+    world.drdy._catch_up()  # three edges pending, ...
+    world.drdy.held = True
+    clock.sleep(0.005)  # ... and five more due, their samples made during the burst
+    bus.armed = True
+    newest = world.next_ns + 4 * world.period_ns()
+    s = dev.read_next(0.01)
+    assert s is not None and s.t_ns == newest
+    for _ in range(5):
+        expected = world.next_ns
+        s = dev.read_next(0.01)
+        assert s is not None and s.missed == 0 and s.t_ns == expected
+    assert dev.stats.unmatched_edges == 0 and dev.stats.skipped_edges == 0
+    world.drdy.close()
+
+
+def test_adis_read_next_passes_over_a_spurious_edge(
+    imu_model: Adis16470Model, clock: FakeClock
+) -> None:
+    """A glitch on the data-ready line is an edge with no sample: counted off by DATA_CNTR
+    alone it would stamp every later sample with its predecessor's edge."""
+    dev = Adis16470(imu_model, sleep=clock.sleep, clock_ns=clock)
+    dev.probe()
+    world = AdisWorld(clock, imu_model)
+    dev.drdy = world.drdy
+    dev.configure(1000.0)
+    assert dev.read_next(0.01) is not None
+    t_dr = world.next_ns
+    clock.t_ns = t_dr + 100_000
+    world.drdy._catch_up()
+    world.drdy.glitch(t_dr + 50_000)  # after the sample's edge, before it is read
+    s = dev.read_next(0.01)
+    assert s is not None and s.missed == 0 and s.t_ns == t_dr + 50_000  # 50 µs off, once
+    for _ in range(5):
+        expected = world.next_ns
+        s = dev.read_next(0.01)
+        assert s is not None and s.missed == 0 and s.t_ns == expected
+    assert dev.stats.skipped_edges == 1
     world.drdy.close()
 
 

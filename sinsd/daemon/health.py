@@ -257,6 +257,7 @@ class Health:
                 bus_errors=ds.bus_errors,
                 lost_edges=ds.lost_edges,
                 unmatched_edges=ds.unmatched_edges,
+                skipped_edges=ds.skipped_edges,
                 diag_errors=ds.diag_errors,
                 counter_restarts=ds.counter_restarts,
                 spurious_wakeups=sensors.counters.spurious_wakeups,

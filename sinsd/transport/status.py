@@ -43,6 +43,9 @@ class ImuHealth:
     bus_errors: int = 0
     lost_edges: int = 0
     unmatched_edges: int = 0
+    skipped_edges: int = 0
+    """Data-ready edges with no sample of their own passed over (a glitch, edges that
+    came while a sample was read)."""
     diag_errors: int = 0
     counter_restarts: int = 0
     spurious_wakeups: int = 0
