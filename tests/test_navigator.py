@@ -397,6 +397,56 @@ def test_a_glitch_in_the_first_field_sample_of_a_new_calibration_does_not_shut_i
     assert err[k_cal + 5 * rate] < 0.4 * err[k_cal]
 
 
+def _run_with_late_field(filt: str, frame: str, start_s: float | None):
+    """A turning body whose field samples begin ``start_s`` after the start (None: never),
+    after its alignment: a magnetometer that started late."""
+    rate = 200
+    s = rotating(rate, 4.0, [(20.0, [0.0, 0.0, 0.3]), (20.0, [0.0, 0.0, -0.3])], q0=Q0, seed=3,
+                 gyro_sigma=1e-3, acc_sigma=1e-2, mag_sigma=0.1)  # fmt: skip
+    nav = Navigator(NavigatorParams(filter=filt, frame=frame, align_max_s=3.0))
+    n = len(s.t_ns)
+    q = np.zeros((n, 4))
+    flags = np.zeros(n, dtype=np.int64)
+    for k in range(n):
+        if start_s is not None and k >= start_s * rate:
+            nav.push_mag(mag_sample(s, k))
+        sol = nav.step_imu(imu_sample(s, k))
+        q[k], flags[k] = sol.q_nb, int(sol.flags)
+    return s, q, flags, nav
+
+
+@pytest.mark.parametrize("filt", ["eskf", "article"])
+def test_a_field_that_starts_after_the_alignment_is_used_and_turns_the_heading(filt):
+    """Aligned without a field, the heading starts at zero (40° off here); a magnetometer
+    that starts later is taken from its first sample, and the heading turns to it."""
+    rate, start_s = 200, 10.0
+    s, q, flags, nav = _run_with_late_field(filt, "enu", start_s)
+    k = int(start_s * rate)
+    assert (flags[rate * 4 : k] & NavFlags.ALIGNED).all()
+    assert not (flags[:k] & NavFlags.MAG_USED).any()
+    err = _heading_deg(q, s.q_nb)
+    assert err[k - 1] > 30.0
+    used = (flags[k + rate :] & NavFlags.MAG_USED) > 0
+    assert used.mean() > 0.5
+    if filt == "eskf":
+        assert err[k + 5 * rate :].max() < 1.0
+    else:  # the article's filter turns its heading more slowly
+        assert err[-rate:].mean() < 0.2 * err[k - 1]
+    assert nav.counters.field_started == 1
+
+
+def test_a_late_field_in_the_initial_frame_becomes_the_reference_without_a_jump():
+    """The initial frame has no north: the field's direction when it starts is the
+    reference, so the heading goes on as it was, and the field then holds it."""
+    rate, start_s = 200, 10.0
+    _, q, flags, nav = _run_with_late_field("eskf", "initial", start_s)
+    k = int(start_s * rate)
+    step = angle_deg(q[k - 1 : k + 2 * rate], q[k - 2 : k + 2 * rate - 1])
+    assert step.max() < 0.5
+    assert ((flags[k + rate :] & NavFlags.MAG_USED) > 0).mean() > 0.5
+    assert nav.counters.field_started == 1
+
+
 def test_a_calibration_during_the_alignment_restarts_it():
     s = rotating(200.0, 6.0, [])
     nav = Navigator(NavigatorParams(align_max_s=3.0))

@@ -173,6 +173,9 @@ class NavCounters:
     """Input gaps longer than ``realign_gap_s``: the alignment started over."""
     acc_withheld: int = 0
     """Steps whose attitude went without the accelerometer because the vehicle moved."""
+    field_started: int = 0
+    """Field samples that came first after an alignment without one (a magnetometer that
+    started late or came back): from each, the field is used."""
 
 
 class _Accumulator:
@@ -1072,10 +1075,28 @@ class Navigator:
         if age_ns > self._age_limit_ns:
             self.counters.mag_stale += 1
             return False
-        if not self._mag_enabled:
-            return False
         self._mag_forward(age_ns * 1e-9)
+        if not self._mag_enabled:
+            self._start_field()
         return True
+
+    def _start_field(self) -> None:
+        """A field after an alignment that had none: its norm and dip are learnt from this
+        sample, and the heading, which started at zero, turns to it. The ``initial``
+        frame has no north: there the field's present direction becomes the reference."""
+        self._mag_enabled = True
+        self.counters.field_started += 1
+        if self.params.frame == "initial":
+            m_n = quat.rotate(self.ins.q_nb if self._eskf else self.filter.q_nb, self._m_b)
+            h = m_n - float(m_n @ self._up_n) * self._up_n
+            norm = float(np.linalg.norm(h))
+            if norm > 1e-9:
+                self._horiz_n[:] = h / norm
+        if self._eskf:
+            self.ins.north_n[:] = self._horiz_n
+            self.ins.relearn_field()
+        else:
+            self._relearn_mag_gates = True
 
     def _mag_forward(self, age_s: float) -> None:
         """Carry the field sample to the IMU step time: dm_b/dt = −ω × m_b."""
@@ -1112,6 +1133,7 @@ class Navigator:
         dip = self.gating.mag_dip.reference
         self.m_n0 = math.cos(dip) * self._horiz_n - math.sin(dip) * self._up_n
         self.wahba.set_references(self.a_n0, self.m_n0)
+        self._tan2_dip = math.tan(dip) ** 2
 
 
 # The flags as plain ints: IntFlag arithmetic costs a microsecond an operation.
