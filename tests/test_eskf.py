@@ -505,6 +505,42 @@ def test_the_vibration_test_is_a_butterworth_high_pass_at_any_rate(rate_hz):
             assert quiet_share[0] <= share <= quiet_share[1], (sway, scale, share)
 
 
+@pytest.mark.parametrize("taps", [4, 8])
+def test_the_vibration_test_learns_how_a_coloured_rest_noise_spreads(taps):
+    """The chip's own low pass (FILT_CTRL: two averages of 4 or 8 samples at 2 kHz)
+    colours the rate noise, and its mean square then spreads more than over white noise:
+    the margin follows the spread seen at the rest, so the same noise afterwards is
+    quiet, and 50 % stronger it is still refused."""
+    from scipy import signal
+
+    from sinsd.nav.navigator import _Vibration
+
+    hz, window_s, rate_hz = 5.0, 0.25, 2000
+    rng = np.random.default_rng(3)
+    box = np.ones(taps) / taps
+
+    def noise(seconds: float, scale: float = 1.0) -> np.ndarray:
+        x = rng.normal(0.0, 0.01, (round(seconds * rate_hz) + 64, 3))
+        return scale * signal.lfilter(box, 1.0, signal.lfilter(box, 1.0, x, axis=0), axis=0)[64:]
+
+    refused, let_in = [], []
+    for _ in range(5):
+        v = _Vibration(hz, window_s, 1.0 / rate_hz)
+        for w in noise(3.0):
+            v.update((float(w[0]), float(w[1]), float(w[2])), False)
+            v.add_rest()
+        v.set_noise(0.0, 0.0)
+        for scale, out in ((1.0, refused), (1.5, let_in)):
+            verdicts = []
+            for w in noise(20.0, scale):
+                v.update((float(w[0]), float(w[1]), float(w[2])), False)
+                verdicts.append(v.quiet())
+            quiet = float(np.mean(verdicts[round(window_s * 4 * rate_hz) :]))
+            out.append(1.0 - quiet if scale == 1.0 else quiet)
+    assert np.mean(refused) < 0.02 and max(refused) < 0.06, refused
+    assert max(let_in) < 0.02, let_in
+
+
 @pytest.mark.parametrize("rate_hz", [100, 2000])
 def test_the_vibration_test_says_nothing_until_it_has_settled_after_a_restart(rate_hz):
     """After a gap the high pass starts from the rate as if it had been constant: a

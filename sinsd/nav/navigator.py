@@ -227,14 +227,15 @@ class _Vibration:
     in seconds at every rate). A constant (the bias) does not pass. After a start, a gap
     or a missed sample it starts again: it settles for two periods of ``hz``, then
     averages, and says nothing until a window of samples is in. Its noise is what it
-    averaged at a rest (``add_rest``, ``set_noise``): a slow sway there hardly passes, a
-    motor's vibration does."""
+    averaged at a rest (``add_rest``, ``set_noise``), and how much that average spread:
+    a slow sway there hardly passes, a motor's vibration does."""
 
     __slots__ = (
         "_a_w",
         "_age_s",
         "_b0",
         "_b1",
+        "_colour",
         "_dt_s",
         "_ms",
         "_noise_ms",
@@ -243,6 +244,7 @@ class _Vibration:
         "_p1",
         "_rest_n",
         "_rest_sum",
+        "_rest_sum2",
         "_s",
         "_settle_s",
         "_sum",
@@ -271,7 +273,10 @@ class _Vibration:
         self._noise_ms = -1.0
         """The rest noise's mean square through the high pass, rad²/s² (−1: not set)."""
         self._noise_rel_var = 0.0
-        self._rest_sum, self._rest_n = 0.0, 0
+        self._colour = 1.0
+        """How much more the average spreads at the rest than over white noise (≥ 1)."""
+        self._rest_sum = self._rest_sum2 = 0.0
+        self._rest_n = 0
         self._sum = self._weight = self._weight2 = 0.0
         """The average's sum, its weight and the sum of its weights' squares (of a sum
         that started at 0)."""
@@ -337,7 +342,9 @@ class _Vibration:
     def add_rest(self) -> None:
         """Count the mean square as the rest's (once a window of samples is in)."""
         if self._averaged():
-            self._rest_sum += self._ms
+            ms = self._ms
+            self._rest_sum += ms
+            self._rest_sum2 += ms * ms
             self._rest_n += 1
 
     def set_noise(self, fallback_ms_rad2_s2: float, floor_ms_rad2_s2: float) -> None:
@@ -347,18 +354,27 @@ class _Vibration:
         n = self._rest_n
         mean = self._rest_sum / n if n else self.gain * fallback_ms_rad2_s2
         self._noise_ms = max(mean, self.gain * floor_ms_rad2_s2)
-        # The rest's mean of a sum of 3 squares of nearly white noise spreads by √(2/3n).
-        self._noise_rel_var = 2.0 / 3.0 / max(n, 1)
+        # Over white noise a sum of 3 squares spreads by √(2/3) of its mean, the average
+        # by √(a/(2 − a)) of that. A coloured noise (the chip's own low pass, a
+        # resonance) spreads more: by what the average spread at the rest.
+        self._colour = 1.0
+        if n > 1 and mean > 0.0:
+            a = self._a_w
+            var = max(self._rest_sum2 / n - mean * mean, 0.0)
+            self._colour = max(1.0, var / (mean * mean) / (2.0 / 3.0 * a / (2.0 - a)))
+        # The rest's mean of n samples spreads by √(2/3n), as coloured as they are.
+        self._noise_rel_var = self._colour * 2.0 / 3.0 / max(n, 1)
 
     def quiet(self) -> bool:
         """Whether, with a window of samples in the average, the mean square is within
         the rest noise's, ``_VIBRATION_Z`` standard errors above it: of the rest's mean,
-        and of this average (by its weights, √(2/3 Σw²)/Σw of its mean: wider just after
-        a start, √(2/3 · a/(2 − a)) once long averaged)."""
+        and of this average (by its weights, √(2/3 Σw²)/Σw of its mean over white noise:
+        wider just after a start, √(2/3 · a/(2 − a)) once long averaged; both widened by
+        the colour the rest showed)."""
         if not self._averaged() or self._noise_ms < 0.0:
             return False
         w = self._weight
-        spread = math.sqrt(2.0 / 3.0 * self._weight2 / (w * w) + self._noise_rel_var)
+        spread = math.sqrt(self._colour * 2.0 / 3.0 * self._weight2 / (w * w) + self._noise_rel_var)
         return self._ms <= self._noise_ms * (1.0 + _VIBRATION_Z * spread)
 
 
