@@ -447,6 +447,34 @@ def test_a_late_field_in_the_initial_frame_becomes_the_reference_without_a_jump(
     assert nav.counters.field_started == 1
 
 
+@pytest.mark.parametrize("filt", ["eskf", "article"])
+def test_field_samples_stamped_ahead_of_the_imu_are_flagged_stale_and_counted(filt):
+    """Field stamps 0.1 s ahead of the IMU's (two clocks that disagree, an IMU stamp that
+    fell behind its samples): each field sample is replaced before any IMU step reaches
+    its time. The field is then not used, and the solution says so (MAG_STALE,
+    ``mag_ahead``) instead of looking as if it were fresh; on time, nothing is flagged."""
+    rate = 200
+    s = rotating(rate, 4.0, [(6.0, [0.0, 0.0, 0.3])], seed=3, gyro_sigma=1e-3,
+                 acc_sigma=1e-2, mag_sigma=0.1)  # fmt: skip
+    for lead_s in (0.0, 0.1):
+        nav = Navigator(NavigatorParams(filter=filt, align_max_s=3.0))
+        flags = []
+        for k in range(len(s.t_ns)):
+            m = mag_sample(s, k)
+            nav.push_mag(MagSample(m.t_ns + round(lead_s * 1e9), m.mag_s_uT))
+            flags.append(int(nav.step_imu(imu_sample(s, k)).flags))
+        f = np.array(flags[5 * rate :])
+        assert (f & NavFlags.ALIGNED).all()
+        stale = (f & NavFlags.MAG_STALE) > 0
+        used = (f & NavFlags.MAG_USED) > 0
+        if lead_s == 0.0:
+            assert not stale.any() and used.mean() > 0.5
+            assert nav.counters.mag_ahead == 0
+        else:
+            assert stale.all() and not used.any()
+            assert nav.counters.mag_ahead > 0.9 * len(f)
+
+
 def test_a_calibration_during_the_alignment_restarts_it():
     s = rotating(200.0, 6.0, [])
     nav = Navigator(NavigatorParams(align_max_s=3.0))

@@ -161,6 +161,9 @@ class NavCounters:
     """Magnetometer samples dropped for being older than the age limit."""
     mag_superseded: int = 0
     """Magnetometer samples replaced by a newer one before any IMU step used them."""
+    mag_ahead: int = 0
+    """Of those, the ones stamped more than ``mag_max_age_s`` after the newest IMU sample:
+    the two chips' time stamps disagree (the field goes unused, flagged MAG_STALE)."""
     acc_rejected: int = 0
     mag_rejected: int = 0
     alignment_restarts: int = 0
@@ -416,6 +419,8 @@ class Navigator:
         self._up_b = np.zeros(3)
         self._gyro_bias = np.zeros(3)
         self._mag_t_ns = 0
+        self._mag_taken_t_ns = 0
+        """Time of the last field sample an IMU step took (MAG_STALE from it)."""
         self._mag_pending = False
         self._missed = False
         self._age_limit_ns = int(params.mag_max_age_s * 1e9)
@@ -533,6 +538,8 @@ class Navigator:
         Samples come in time order (``sinsd.pipeline`` sees to it)."""
         if self._mag_pending:
             self.counters.mag_superseded += 1
+            if self._mag_t_ns - self._t_prev_ns > self._age_limit_ns:
+                self.counters.mag_ahead += 1
         m = self._m_tmp
         v = s.mag_s_uT
         m[0], m[1], m[2] = v[0], v[1], v[2]
@@ -583,6 +590,7 @@ class Navigator:
             self._align_t0_ns = t_ns
         if self._mag_pending and t_ns - self._mag_t_ns <= self._age_limit_ns:
             self._acc_m.add(self._m_b)
+            self._mag_taken_t_ns = self._mag_t_ns
         self._mag_pending = False
         aw, af = self._acc_w, self._acc_f
         moving = False
@@ -941,7 +949,7 @@ class Navigator:
             if not mag_ok:
                 c.mag_rejected += 1
                 flags |= NavFlags.MAG_REJECTED
-        if t_ns - self._mag_t_ns > self._age_limit_ns and self._mag_enabled:
+        if t_ns - self._mag_taken_t_ns > self._age_limit_ns and self._mag_enabled:
             flags |= NavFlags.MAG_STALE
 
         tilt_var = self._rest_tilt_var if at_rest and p.dead_reckoning.rest_tilt else self._tilt_var
@@ -1052,7 +1060,7 @@ class Navigator:
             if used <= 0:
                 c.mag_rejected += 1
                 flags |= _F_MAG_REJECTED
-        if t_ns - self._mag_t_ns > self._age_limit_ns and self._mag_enabled:
+        if t_ns - self._mag_taken_t_ns > self._age_limit_ns and self._mag_enabled:
             flags |= _F_MAG_STALE
         if not at_rest:
             ins.update_constraints(dt_s)
@@ -1091,6 +1099,7 @@ class Navigator:
         if age_ns > self._age_limit_ns:
             self.counters.mag_stale += 1
             return False
+        self._mag_taken_t_ns = self._mag_t_ns
         self._mag_forward(age_ns * 1e-9)
         if not self._mag_enabled:
             self._start_field()
