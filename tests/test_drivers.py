@@ -200,6 +200,38 @@ class AdisWorld:
         self.next_ns = t_ns + self.period_ns()
 
 
+class BeforeBurst:
+    """The chip model's bus that, once ``armed``, calls ``action`` just before the next
+    burst read goes out (and then no more)."""
+
+    def __init__(self, model: Adis16470Model, action) -> None:
+        self.model, self.action, self.armed = model, action, False
+
+    def transfer(self, tx: bytes) -> bytes:
+        if self.armed and tx[:2] == b"\x68\x00":
+            self.armed = False
+            self.action()
+        return self.model.transfer(tx)
+
+
+def adis_on_world(model: Adis16470Model, clock: FakeClock) -> tuple[Adis16470, AdisWorld]:
+    """A probed driver at 1000 Hz on the model ticked by its world, with its DR line."""
+    dev = Adis16470(model, sleep=clock.sleep, clock_ns=clock)
+    dev.probe()
+    world = AdisWorld(clock, model)
+    dev.drdy = world.drdy
+    dev.configure(1000.0)
+    return dev, world
+
+
+def assert_own_edges(dev: Adis16470, world: AdisWorld, n: int = 5) -> None:
+    """The next ``n`` samples each come stamped with their own edge, none missed."""
+    for _ in range(n):
+        expected = world.next_ns
+        s = dev.read_next(0.01)
+        assert s is not None and s.missed == 0 and s.t_ns == expected
+
+
 def never() -> None:
     return None
 
@@ -638,11 +670,7 @@ def test_adis_read_sample_fills_an_imu_sample(imu: Adis16470, imu_model: Adis164
 def test_adis_read_next_stamps_each_sample_with_its_edge(
     imu_model: Adis16470Model, clock: FakeClock
 ) -> None:
-    dev = Adis16470(imu_model, sleep=clock.sleep, clock_ns=clock)
-    dev.probe()
-    world = AdisWorld(clock, imu_model)
-    dev.drdy = world.drdy
-    dev.configure(1000.0)
+    dev, world = adis_on_world(imu_model, clock)
     world.next_ns = clock.t_ns + world.period_ns()
     stamps = []
     for _ in range(5):
@@ -665,19 +693,11 @@ def test_adis_read_next_matches_an_edge_that_arrives_while_reading(
 ) -> None:
     world = AdisWorld(clock, imu_model)
 
-    class LateEdge:
-        """Once armed, moves the clock onto the next DR edge just before a burst goes out."""
+    def late_edge() -> None:  # the clock moves onto the next DR edge
+        clock.t_ns = world.next_ns
+        world.drdy._catch_up()
 
-        armed = False
-
-        def transfer(self, tx: bytes) -> bytes:
-            if self.armed and tx[:2] == b"\x68\x00":
-                self.armed = False
-                clock.t_ns = world.next_ns
-                world.drdy._catch_up()
-            return imu_model.transfer(tx)
-
-    bus = LateEdge()
+    bus = BeforeBurst(imu_model, late_edge)
     dev = Adis16470(bus, drdy=world.drdy, sleep=clock.sleep, clock_ns=clock)
     dev.probe()
     dev.configure(2000.0)
@@ -703,17 +723,11 @@ def test_adis_read_next_first_sample_takes_the_edges_that_came_while_reading(
     it takes the newest, and every later sample still gets its own edge."""
     world = AdisWorld(clock, imu_model)
 
-    class CatchUp:
-        armed = False
+    def catch_up() -> None:  # the world makes the samples and edges that fell due
+        world.drdy.held = False
+        world.drdy._catch_up()
 
-        def transfer(self, tx: bytes) -> bytes:
-            if self.armed and tx[:2] == b"\x68\x00":
-                self.armed = False
-                world.drdy.held = False
-                world.drdy._catch_up()
-            return imu_model.transfer(tx)
-
-    bus = CatchUp()
+    bus = BeforeBurst(imu_model, catch_up)
     dev = Adis16470(bus, drdy=world.drdy, sleep=clock.sleep, clock_ns=clock)
     dev.probe()
     dev.configure(1000.0)
@@ -726,10 +740,7 @@ def test_adis_read_next_first_sample_takes_the_edges_that_came_while_reading(
     newest = world.next_ns + 4 * world.period_ns()
     s = dev.read_next(0.01)
     assert s is not None and s.t_ns == newest
-    for _ in range(5):
-        expected = world.next_ns
-        s = dev.read_next(0.01)
-        assert s is not None and s.missed == 0 and s.t_ns == expected
+    assert_own_edges(dev, world)
     assert dev.stats.unmatched_edges == 0 and dev.stats.skipped_edges == 0
     world.drdy.close()
 
@@ -739,11 +750,7 @@ def test_adis_read_next_passes_over_a_spurious_edge(
 ) -> None:
     """A glitch on the data-ready line is an edge with no sample: counted off by DATA_CNTR
     alone it would stamp every later sample with its predecessor's edge."""
-    dev = Adis16470(imu_model, sleep=clock.sleep, clock_ns=clock)
-    dev.probe()
-    world = AdisWorld(clock, imu_model)
-    dev.drdy = world.drdy
-    dev.configure(1000.0)
+    dev, world = adis_on_world(imu_model, clock)
     assert dev.read_next(0.01) is not None
     t_dr = world.next_ns
     clock.t_ns = t_dr + 100_000
@@ -751,10 +758,7 @@ def test_adis_read_next_passes_over_a_spurious_edge(
     world.drdy.glitch(t_dr + 50_000)  # after the sample's edge, before it is read
     s = dev.read_next(0.01)
     assert s is not None and s.missed == 0 and s.t_ns == t_dr + 50_000  # 50 µs off, once
-    for _ in range(5):
-        expected = world.next_ns
-        s = dev.read_next(0.01)
-        assert s is not None and s.missed == 0 and s.t_ns == expected
+    assert_own_edges(dev, world)
     assert dev.stats.skipped_edges == 1
     world.drdy.close()
 
@@ -776,11 +780,7 @@ def test_adis_read_next_needs_a_line(imu: Adis16470) -> None:
 
 
 def test_adis_read_next_counts_lost_edges(imu_model: Adis16470Model, clock: FakeClock) -> None:
-    dev = Adis16470(imu_model, sleep=clock.sleep, clock_ns=clock)
-    dev.probe()
-    world = AdisWorld(clock, imu_model)
-    dev.drdy = world.drdy
-    dev.configure(1000.0)
+    dev, world = adis_on_world(imu_model, clock)
     assert dev.read_next(0.01) is not None
     world.drdy.drop_next = 2  # the kernel FIFO overflowed
     latest = world.next_ns + 2 * world.period_ns()
@@ -794,11 +794,7 @@ def test_adis_read_next_counts_lost_edges(imu_model: Adis16470Model, clock: Fake
 def test_adis_read_next_survives_a_stuck_counter(
     imu_model: Adis16470Model, clock: FakeClock
 ) -> None:
-    dev = Adis16470(imu_model, sleep=clock.sleep, clock_ns=clock)
-    dev.probe()
-    world = AdisWorld(clock, imu_model)
-    dev.drdy = world.drdy
-    dev.configure(1000.0)
+    dev, world = adis_on_world(imu_model, clock)
     assert dev.read_next(0.01) is not None
     imu_model.faults.stuck_counter = True
     t0 = clock.t_ns
@@ -834,11 +830,7 @@ def test_adis_16_bit_words_are_centred_when_the_chip_decimates(
 def test_adis_read_next_after_a_corrupt_burst_waits_for_a_new_edge(
     imu_model: Adis16470Model, clock: FakeClock
 ) -> None:
-    dev = Adis16470(imu_model, sleep=clock.sleep, clock_ns=clock)
-    dev.probe()
-    world = AdisWorld(clock, imu_model)
-    dev.drdy = world.drdy
-    dev.configure(1000.0)
+    dev, world = adis_on_world(imu_model, clock)
     assert dev.read_next(0.01) is not None
     imu_model.faults.corrupt_checksum = 1
     assert dev.read_next(0.01) is None
