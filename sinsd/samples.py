@@ -55,7 +55,8 @@ class NavFlags(enum.IntFlag):
     MAG_REJECTED = 1 << 5
     """Magnetometer failed its gate (norm or dip angle)."""
     MAG_STALE = 1 << 6
-    """No magnetometer sample recent enough for this step."""
+    """No magnetometer sample taken within ``mag_max_age_s`` while the field is in use
+    (none came, or their stamps lead the IMU's)."""
     ACC_RECOVERED = 1 << 7
     """Accelerometer gate forced open after its recovery timeout."""
     MAG_RECOVERED = 1 << 8

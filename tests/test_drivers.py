@@ -200,18 +200,23 @@ class AdisWorld:
         self.next_ns = t_ns + self.period_ns()
 
 
-class BeforeBurst:
+class BurstHook:
     """The chip model's bus that, once ``armed``, calls ``action`` just before the next
-    burst read goes out (and then no more)."""
+    burst read goes out (``after``: just after the model answered it), then no more."""
 
-    def __init__(self, model: Adis16470Model, action) -> None:
-        self.model, self.action, self.armed = model, action, False
+    def __init__(self, model: Adis16470Model, action, after: bool = False) -> None:
+        self.model, self.action, self.after, self.armed = model, action, after, False
 
     def transfer(self, tx: bytes) -> bytes:
-        if self.armed and tx[:2] == b"\x68\x00":
+        hook = self.armed and tx[:2] == b"\x68\x00"
+        if hook:
             self.armed = False
+            if not self.after:
+                self.action()
+        rx = self.model.transfer(tx)
+        if hook and self.after:
             self.action()
-        return self.model.transfer(tx)
+        return rx
 
 
 def adis_on_world(model: Adis16470Model, clock: FakeClock) -> tuple[Adis16470, AdisWorld]:
@@ -697,7 +702,7 @@ def test_adis_read_next_matches_an_edge_that_arrives_while_reading(
         clock.t_ns = world.next_ns
         world.drdy._catch_up()
 
-    bus = BeforeBurst(imu_model, late_edge)
+    bus = BurstHook(imu_model, late_edge)
     dev = Adis16470(bus, drdy=world.drdy, sleep=clock.sleep, clock_ns=clock)
     dev.probe()
     dev.configure(2000.0)
@@ -715,50 +720,58 @@ def test_adis_read_next_matches_an_edge_that_arrives_while_reading(
     world.drdy.close()
 
 
-def test_adis_read_next_first_sample_takes_the_edges_that_came_while_reading(
-    imu_model: Adis16470Model, clock: FakeClock
+@pytest.mark.parametrize("before", [True, False], ids=["before its read", "after it"])
+def test_adis_read_next_edges_delivered_late_during_a_first_burst(
+    imu_model: Adis16470Model, clock: FakeClock, before: bool
 ) -> None:
-    """The first sample at a setting has no DATA_CNTR step. Edges stamped before its
-    burst but delivered during it (a world, or an interrupt, catching up) are its own:
-    it takes the newest, and every later sample still gets its own edge."""
+    """The first sample at a setting has no DATA_CNTR step: it takes the newest edge
+    queued before its burst. Edges that fell due earlier but come during that burst (a
+    world, or an interrupt, catching up) are the sample's own if they came before its
+    registers were read (its stamp is then behind, once), else samples it did not read;
+    either way each later sample gets its own edge."""
     world = AdisWorld(clock, imu_model)
 
     def catch_up() -> None:  # the world makes the samples and edges that fell due
         world.drdy.held = False
         world.drdy._catch_up()
 
-    bus = BeforeBurst(imu_model, catch_up)
+    bus = BurstHook(imu_model, catch_up, after=not before)
     dev = Adis16470(bus, drdy=world.drdy, sleep=clock.sleep, clock_ns=clock)
     dev.probe()
     dev.configure(1000.0)
     world.next_ns = clock.t_ns + world.period_ns()
     clock.sleep(0.0035)
     world.drdy._catch_up()  # three edges pending, ...
+    third = world.next_ns - world.period_ns()
     world.drdy.held = True
-    clock.sleep(0.005)  # ... and five more due, their samples made during the burst
+    clock.sleep(0.005)  # ... and five more due
     bus.armed = True
-    newest = world.next_ns + 4 * world.period_ns()
     s = dev.read_next(0.01)
-    assert s is not None and s.t_ns == newest
+    assert s is not None and s.t_ns == third
+    ninth = world.next_ns
+    clock.t_ns = ninth + 100_000  # the reader comes after the next edge
+    s = dev.read_next(0.01)
+    assert s is not None and s.t_ns == ninth and s.missed == (0 if before else 5)
     assert_own_edges(dev, world)
-    assert dev.stats.unmatched_edges == 0 and dev.stats.skipped_edges == 0
+    assert dev.stats.skipped_edges == (5 if before else 0)
+    assert dev.stats.unmatched_edges == 0
     world.drdy.close()
 
 
 def test_adis_read_next_passes_over_a_spurious_edge(
     imu_model: Adis16470Model, clock: FakeClock
 ) -> None:
-    """A glitch on the data-ready line is an edge with no sample: counted off by DATA_CNTR
-    alone it would stamp every later sample with its predecessor's edge."""
+    """A glitch on the data-ready line is an edge with no sample. A reader that comes
+    after each edge finds it queued with the next sample's: counted off by DATA_CNTR
+    alone, it would stamp that sample and every later one with its predecessor's edge."""
     dev, world = adis_on_world(imu_model, clock)
     assert dev.read_next(0.01) is not None
-    t_dr = world.next_ns
-    clock.t_ns = t_dr + 100_000
-    world.drdy._catch_up()
-    world.drdy.glitch(t_dr + 50_000)  # after the sample's edge, before it is read
-    s = dev.read_next(0.01)
-    assert s is not None and s.missed == 0 and s.t_ns == t_dr + 50_000  # 50 µs off, once
-    assert_own_edges(dev, world)
+    world.drdy.glitch(world.next_ns - 500_000)  # between two samples
+    for _ in range(5):
+        expected = world.next_ns
+        clock.t_ns = expected + 100_000
+        s = dev.read_next(0.01)
+        assert s is not None and s.missed == 0 and s.t_ns == expected
     assert dev.stats.skipped_edges == 1
     world.drdy.close()
 

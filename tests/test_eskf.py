@@ -450,7 +450,8 @@ def _sine_sway(amplitude_deg: float, hz: float, seconds: float, rate_hz: float) 
 def _vibration_tolerance(v) -> float:
     """The vibration test's tolerated mean square once long averaged, rad²/s²."""
     a = v._a_w
-    return v._noise_ms * (1.0 + 3.0 * math.sqrt(2.0 / 3.0 * a / (2.0 - a) + v._noise_rel_var))
+    white = 2.0 / 3.0 * a / (2.0 - a)
+    return v._noise_ms * (1.0 + 3.0 * math.sqrt(v._colour * white + v._noise_rel_var))
 
 
 @pytest.mark.parametrize("rate_hz", [100, 400, 2000])
@@ -494,7 +495,7 @@ def test_the_vibration_test_is_a_butterworth_high_pass_at_any_rate(rate_hz):
             v.add_rest()
         v.set_noise(0.0, 0.0)
         # Just above the margin: twice the tolerance's excess over the noise.
-        margin = _vibration_tolerance(v) / (v._rest_sum / v._rest_n)
+        margin = _vibration_tolerance(v) / v._noise_ms
         above = math.sqrt(1.0 + 2.0 * (margin - 1.0))
         for scale, quiet_share in ((1.0, (0.95, 1.0)), (above, (0.0, 0.1)), (1.5, (0.0, 0.05))):
             verdicts = []
@@ -539,6 +540,30 @@ def test_the_vibration_test_learns_how_a_coloured_rest_noise_spreads(taps):
             out.append(1.0 - quiet if scale == 1.0 else quiet)
     assert np.mean(refused) < 0.02 and max(refused) < 0.06, refused
     assert max(let_in) < 0.02, let_in
+
+
+@pytest.mark.parametrize("rate_hz", [100, 2000])
+def test_the_motion_that_ends_a_rest_is_not_taken_for_its_noise(rate_hz):
+    """A motor that starts in the last 0.2 s of the alignment's rest (a 30 Hz vibration
+    growing to 20 times the noise's amplitude) is the motion that ends it: the noise and
+    its spread are those of the rest before it, not widened for the whole run."""
+    from sinsd.nav.navigator import _Vibration
+
+    hz, window_s, dt = 5.0, 0.25, 1.0 / rate_hz
+    out = []
+    for onset in (False, True):
+        rng = np.random.default_rng(11)
+        v = _Vibration(hz, window_s, dt)
+        n = round(3.0 * rate_hz)
+        for k, w in enumerate(rng.normal(0.0, 0.01, (n, 3))):
+            t_on = (k - (n - round(0.2 * rate_hz))) * dt
+            vib = 0.2 * min(max(t_on / 0.2, 0.0), 1.0) * math.sin(2.0 * math.pi * 30.0 * k * dt)
+            v.update((float(w[0]) + (vib if onset else 0.0), float(w[1]), float(w[2])), False)
+            v.add_rest()
+        v.set_noise(0.0, 0.0)
+        out.append((v._noise_ms, v._colour))
+    (quiet_ms, quiet_colour), (ms, colour) = out
+    assert ms == pytest.approx(quiet_ms, rel=0.02) and colour == pytest.approx(quiet_colour)
 
 
 @pytest.mark.parametrize("rate_hz", [100, 2000])

@@ -397,9 +397,9 @@ def test_a_glitch_in_the_first_field_sample_of_a_new_calibration_does_not_shut_i
     assert err[k_cal + 5 * rate] < 0.4 * err[k_cal]
 
 
-def _run_with_late_field(filt: str, frame: str, start_s: float | None):
-    """A turning body whose field samples begin ``start_s`` after the start (None: never),
-    after its alignment: a magnetometer that started late."""
+def _run_with_late_field(filt: str, frame: str, start_s: float):
+    """A turning body whose field samples begin ``start_s`` after the start, after its
+    alignment: a magnetometer that started late."""
     rate = 200
     s = rotating(rate, 4.0, [(20.0, [0.0, 0.0, 0.3]), (20.0, [0.0, 0.0, -0.3])], q0=Q0, seed=3,
                  gyro_sigma=1e-3, acc_sigma=1e-2, mag_sigma=0.1)  # fmt: skip
@@ -408,7 +408,7 @@ def _run_with_late_field(filt: str, frame: str, start_s: float | None):
     q = np.zeros((n, 4))
     flags = np.zeros(n, dtype=np.int64)
     for k in range(n):
-        if start_s is not None and k >= start_s * rate:
+        if k >= start_s * rate:
             nav.push_mag(mag_sample(s, k))
         sol = nav.step_imu(imu_sample(s, k))
         q[k], flags[k] = sol.q_nb, int(sol.flags)
@@ -435,11 +435,12 @@ def test_a_field_that_starts_after_the_alignment_is_used_and_turns_the_heading(f
     assert nav.counters.field_started == 1
 
 
-def test_a_late_field_in_the_initial_frame_becomes_the_reference_without_a_jump():
+@pytest.mark.parametrize("filt", ["eskf", "article"])
+def test_a_late_field_in_the_initial_frame_becomes_the_reference_without_a_jump(filt):
     """The initial frame has no north: the field's direction when it starts is the
     reference, so the heading goes on as it was, and the field then holds it."""
     rate, start_s = 200, 10.0
-    _, q, flags, nav = _run_with_late_field("eskf", "initial", start_s)
+    _, q, flags, nav = _run_with_late_field(filt, "initial", start_s)
     k = int(start_s * rate)
     step = angle_deg(q[k - 1 : k + 2 * rate], q[k - 2 : k + 2 * rate - 1])
     assert step.max() < 0.5
@@ -458,6 +459,9 @@ def test_field_samples_stamped_ahead_of_the_imu_are_flagged_stale_and_counted(fi
                  acc_sigma=1e-2, mag_sigma=0.1)  # fmt: skip
     for lead_s in (0.0, 0.1):
         nav = Navigator(NavigatorParams(filter=filt, align_max_s=3.0))
+        for k in range(10):  # a field before the IMU's first sample is no disagreement
+            nav.push_mag(mag_sample(s, k))
+        assert nav.counters.mag_ahead == 0
         flags = []
         for k in range(len(s.t_ns)):
             m = mag_sample(s, k)

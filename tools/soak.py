@@ -606,6 +606,7 @@ class Soak:
                         "bus_errors",
                         "lost_edges",
                         "unmatched_edges",
+                        "skipped_edges",
                         "out_of_order",
                         "time_gaps",
                         "failures",

@@ -295,10 +295,9 @@ class Adis16470Stats:
     unmatched_edges: int = 0
     """Samples whose data-ready edge was not found; stamped with the newest edge or now."""
     skipped_edges: int = 0
-    """Edges from before a burst still queued once its DATA_CNTR step was counted off:
-    passed over, the sample stamped with the newest of them (an edge that came between
-    waking and reading a sample with no step would otherwise hold every later stamp
-    behind)."""
+    """Edges queued before a burst beyond its DATA_CNTR step (a glitch on the line, edges
+    delivered late together): passed over, the sample stamped with the newest of them,
+    so that a stamp that fell behind its sample does not stay behind."""
 
 
 _Values = tuple[
@@ -686,7 +685,7 @@ class Adis16470:
                     "not held in reset"
                 )
         self._need_new_edge = False
-        t_read_ns = self._clock_ns()
+        queued = len(self._edges)
         v = self._read(accept_stale=self._stale_run >= _STUCK_COUNTER_READS and taken > 0)
         if v is None:
             if self._step < 0:
@@ -697,7 +696,7 @@ class Adis16470:
                 # accounts for this period.
                 self._need_new_edge = True
             return None
-        t_ns = self._match_edge(drdy, self._step, t_read_ns)
+        t_ns = self._match_edge(drdy, self._step, queued)
         return ImuSample(t_ns, v[0], v[1], v[2], v[5], int(v[3]))
 
     def _take_edges(self, drdy: DataReady) -> int:
@@ -709,40 +708,34 @@ class Adis16470:
             self._edges.append(edge.t_ns)
         return len(events)
 
-    def _match_edge(self, drdy: DataReady, step: int, t_read_ns: int) -> int:
+    def _match_edge(self, drdy: DataReady, step: int, queued: int) -> int:
         """Consume the ``step`` edges up to this sample's and return its timestamp.
 
-        ``step`` 0 means unknown (first sample at a setting, counter restart). Either
-        way an edge from before the burst (``t_read_ns``) still queued is this sample's
-        or an older one's, for the chip's registers hold the sample of its newest edge:
-        the newest such edge is taken. Edges after the burst are left for later samples.
+        ``step`` 0 means unknown (first sample at a setting, counter restart): the newest
+        edge is taken and the queue emptied. Edges queued before the burst (``queued``)
+        beyond the step are this sample's or older ones' (a glitch on the line, edges an
+        interrupt or a world delivered late together), for the chip's registers hold the
+        sample of its newest edge: the newest of them is taken. Counted off by the step
+        alone, one extra edge would hold every later stamp a period behind.
         """
         edges = self._edges
-        if step <= 0 or step > len(edges):
-            self._take_edges(drdy)  # its edge may have come after we woke
         if step > len(edges):
+            self._take_edges(drdy)  # its edge may have come after we woke
+        if step <= 0 or step > len(edges):
             newest = next((t for t in reversed(edges) if t is not None), None)
             edges.clear()
-            self.stats.unmatched_edges += 1
+            if newest is None or step > 0:
+                self.stats.unmatched_edges += 1
             return newest if newest is not None else self._clock_ns()
         t: int | None = None
         for _ in range(step):
             t = edges.popleft()
-        until = skipped = 0
-        for i, e in enumerate(edges):
-            if e is not None:
-                if e > t_read_ns:
-                    break
-                until, skipped = i + 1, skipped + 1
-        if until:
-            for _ in range(until):
-                t = edges.popleft()
-            if step > 0:
-                self.stats.skipped_edges += skipped
-        elif step <= 0:
-            # No edge from before the burst: the newest there is.
-            t = next((e for e in reversed(edges) if e is not None), None)
-            edges.clear()
+        if queued > step:
+            for _ in range(queued - step):
+                e = edges.popleft()
+                if e is not None:
+                    t = e
+                    self.stats.skipped_edges += 1
         if t is None:
             self.stats.unmatched_edges += 1
             return self._clock_ns()

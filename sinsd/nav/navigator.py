@@ -162,8 +162,9 @@ class NavCounters:
     mag_superseded: int = 0
     """Magnetometer samples replaced by a newer one before any IMU step used them."""
     mag_ahead: int = 0
-    """Of those, the ones stamped more than ``mag_max_age_s`` after the newest IMU sample:
-    the two chips' time stamps disagree (the field goes unused, flagged MAG_STALE)."""
+    """Of those, the ones stamped after the newest IMU sample while none has been taken
+    for longer than ``mag_max_age_s``: the two chips' stamps disagree by more than a
+    field period (the field goes unused, flagged MAG_STALE)."""
     acc_rejected: int = 0
     mag_rejected: int = 0
     alignment_restarts: int = 0
@@ -245,7 +246,10 @@ class _Vibration:
         "_noise_rel_var",
         "_p0",
         "_p1",
+        "_rest_kept",
+        "_rest_mark",
         "_rest_n",
+        "_rest_span_s",
         "_rest_sum",
         "_rest_sum2",
         "_s",
@@ -280,6 +284,12 @@ class _Vibration:
         """How much more the average spreads at the rest than over white noise (≥ 1)."""
         self._rest_sum = self._rest_sum2 = 0.0
         self._rest_n = 0
+        self._rest_span_s = 0.0
+        self._rest_mark = [0.0, 0.0, 0.0]
+        """The rest's sums (Σms, Σms², n) at the last window's end; ``_rest_kept`` at the
+        one before: what ``set_noise`` takes, so that the start of the motion that ends
+        a rest is not counted as its noise."""
+        self._rest_kept = [0.0, 0.0, 0.0]
         self._sum = self._weight = self._weight2 = 0.0
         """The average's sum, its weight and the sum of its weights' squares (of a sum
         that started at 0)."""
@@ -349,13 +359,23 @@ class _Vibration:
             self._rest_sum += ms
             self._rest_sum2 += ms * ms
             self._rest_n += 1
+            self._rest_span_s += self._dt_s
+            if self._rest_span_s >= self._window_s:
+                self._rest_span_s -= self._window_s
+                kept, mark = self._rest_kept, self._rest_mark
+                kept[0], kept[1], kept[2] = mark
+                mark[0], mark[1], mark[2] = self._rest_sum, self._rest_sum2, self._rest_n
 
     def set_noise(self, fallback_ms_rad2_s2: float, floor_ms_rad2_s2: float) -> None:
-        """The rest noise: the mean of what ``add_rest`` counted (a rest too short to
-        average: what the high pass keeps of white noise of ``fallback_ms_rad2_s2``), at
-        least what it keeps of white noise of ``floor_ms_rad2_s2`` (rad²/s²)."""
-        n = self._rest_n
-        mean = self._rest_sum / n if n else self.gain * fallback_ms_rad2_s2
+        """The rest noise: the mean of what ``add_rest`` counted up to one to two windows
+        before now (all of it if that is nothing; a rest too short to average: what the
+        high pass keeps of white noise of ``fallback_ms_rad2_s2``), at least what it
+        keeps of white noise of ``floor_ms_rad2_s2`` (rad²/s²)."""
+        total, total2, n = self._rest_kept
+        if not n:
+            total, total2, n = self._rest_sum, self._rest_sum2, self._rest_n
+        n = round(n)
+        mean = total / n if n else self.gain * fallback_ms_rad2_s2
         self._noise_ms = max(mean, self.gain * floor_ms_rad2_s2)
         # Over white noise a sum of 3 squares spreads by √(2/3) of its mean, the average
         # by √(a/(2 − a)) of that. A coloured noise (the chip's own low pass, a
@@ -363,7 +383,7 @@ class _Vibration:
         self._colour = 1.0
         if n > 1 and mean > 0.0:
             a = self._a_w
-            var = max(self._rest_sum2 / n - mean * mean, 0.0)
+            var = max(total2 / n - mean * mean, 0.0)
             self._colour = max(1.0, var / (mean * mean) / (2.0 / 3.0 * a / (2.0 - a)))
         # The rest's mean of n samples spreads by √(2/3n), as coloured as they are.
         self._noise_rel_var = self._colour * 2.0 / 3.0 / max(n, 1)
@@ -538,7 +558,8 @@ class Navigator:
         Samples come in time order (``sinsd.pipeline`` sees to it)."""
         if self._mag_pending:
             self.counters.mag_superseded += 1
-            if self._mag_t_ns - self._t_prev_ns > self._age_limit_ns:
+            t_imu = self._t_prev_ns
+            if self._mag_t_ns > t_imu >= 0 and t_imu - self._mag_taken_t_ns > self._age_limit_ns:
                 self.counters.mag_ahead += 1
         m = self._m_tmp
         v = s.mag_s_uT

@@ -44,8 +44,8 @@ class ImuHealth:
     lost_edges: int = 0
     unmatched_edges: int = 0
     skipped_edges: int = 0
-    """Data-ready edges with no sample of their own passed over (a glitch, edges that
-    came while a sample was read)."""
+    """Data-ready edges queued before a burst beyond its DATA_CNTR step, passed over (a
+    glitch on the line, edges delivered late together)."""
     diag_errors: int = 0
     counter_restarts: int = 0
     spurious_wakeups: int = 0
