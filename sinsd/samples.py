@@ -56,7 +56,7 @@ class NavFlags(enum.IntFlag):
     """Magnetometer failed its gate (norm or dip angle)."""
     MAG_STALE = 1 << 6
     """No magnetometer sample taken within ``mag_max_age_s`` while the field is in use
-    (none came, or their stamps lead the IMU's)."""
+    (none came, they came too old, or their stamps lead the IMU's)."""
     ACC_RECOVERED = 1 << 7
     """Accelerometer gate forced open after its recovery timeout."""
     MAG_RECOVERED = 1 << 8

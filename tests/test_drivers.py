@@ -229,10 +229,13 @@ def adis_on_world(model: Adis16470Model, clock: FakeClock) -> tuple[Adis16470, A
     return dev, world
 
 
-def assert_own_edges(dev: Adis16470, world: AdisWorld, n: int = 5) -> None:
-    """The next ``n`` samples each come stamped with their own edge, none missed."""
+def assert_own_edges(dev: Adis16470, world: AdisWorld, n: int = 5, late_ns: int = 0) -> None:
+    """The next ``n`` samples each come stamped with their own edge, none missed
+    (``late_ns``: each read ``late_ns`` after its edge, else as soon as it comes)."""
     for _ in range(n):
         expected = world.next_ns
+        if late_ns:
+            world.clock.t_ns = expected + late_ns
         s = dev.read_next(0.01)
         assert s is not None and s.missed == 0 and s.t_ns == expected
 
@@ -677,14 +680,8 @@ def test_adis_read_next_stamps_each_sample_with_its_edge(
 ) -> None:
     dev, world = adis_on_world(imu_model, clock)
     world.next_ns = clock.t_ns + world.period_ns()
-    stamps = []
-    for _ in range(5):
-        expected = world.next_ns
-        s = dev.read_next(0.01)
-        assert s is not None and s.missed == 0
-        assert s.t_ns == expected
-        stamps.append(s.t_ns)
-    assert np.diff(stamps).tolist() == [1_000_000] * 4
+    assert world.period_ns() == 1_000_000
+    assert_own_edges(dev, world)
     # Fall behind by three periods: the latest sample, stamped with the latest edge.
     latest = world.next_ns + 2 * world.period_ns()
     clock.sleep(0.0035)
@@ -767,11 +764,7 @@ def test_adis_read_next_passes_over_a_spurious_edge(
     dev, world = adis_on_world(imu_model, clock)
     assert dev.read_next(0.01) is not None
     world.drdy.glitch(world.next_ns - 500_000)  # between two samples
-    for _ in range(5):
-        expected = world.next_ns
-        clock.t_ns = expected + 100_000
-        s = dev.read_next(0.01)
-        assert s is not None and s.missed == 0 and s.t_ns == expected
+    assert_own_edges(dev, world, late_ns=100_000)
     assert dev.stats.skipped_edges == 1
     world.drdy.close()
 

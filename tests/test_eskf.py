@@ -563,7 +563,7 @@ def test_the_motion_that_ends_a_rest_is_not_taken_for_its_noise(rate_hz):
         v.set_noise(0.0, 0.0)
         out.append((v._noise_ms, v._colour))
     (quiet_ms, quiet_colour), (ms, colour) = out
-    assert ms == pytest.approx(quiet_ms, rel=0.02) and colour == pytest.approx(quiet_colour)
+    assert ms == quiet_ms and colour == quiet_colour
 
 
 @pytest.mark.parametrize("rate_hz", [100, 2000])

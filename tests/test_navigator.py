@@ -450,18 +450,20 @@ def test_a_late_field_in_the_initial_frame_becomes_the_reference_without_a_jump(
 
 @pytest.mark.parametrize("filt", ["eskf", "article"])
 def test_field_samples_stamped_ahead_of_the_imu_are_flagged_stale_and_counted(filt):
-    """Field stamps 0.1 s ahead of the IMU's (two clocks that disagree, an IMU stamp that
-    fell behind its samples): each field sample is replaced before any IMU step reaches
-    its time. The field is then not used, and the solution says so (MAG_STALE,
-    ``mag_ahead``) instead of looking as if it were fresh; on time, nothing is flagged."""
+    """Field stamps ahead of the IMU's by more than a field period (two clocks that
+    disagree, an IMU stamp that fell behind its samples), 20 ms (within the age limit)
+    or 100 ms: each field sample is replaced before any IMU step reaches its time. The
+    field is then not used, and the solution says so (MAG_STALE, ``mag_ahead``) instead
+    of looking fresh. On time, nothing is flagged or counted, neither for fields before
+    the IMU's first sample nor for fields that go on through an IMU outage."""
     rate = 200
     s = rotating(rate, 4.0, [(6.0, [0.0, 0.0, 0.3])], seed=3, gyro_sigma=1e-3,
                  acc_sigma=1e-2, mag_sigma=0.1)  # fmt: skip
-    for lead_s in (0.0, 0.1):
+    for lead_s in (0.0, 0.02, 0.1):
         nav = Navigator(NavigatorParams(filter=filt, align_max_s=3.0))
-        for k in range(10):  # a field before the IMU's first sample is no disagreement
-            nav.push_mag(mag_sample(s, k))
-        assert nav.counters.mag_ahead == 0
+        for k in range(10):  # before the IMU's first sample: no disagreement
+            m = mag_sample(s, k)
+            nav.push_mag(MagSample(int(s.t_ns[0]) - (10 - k) * 5_000_000, m.mag_s_uT))
         flags = []
         for k in range(len(s.t_ns)):
             m = mag_sample(s, k)
@@ -473,6 +475,8 @@ def test_field_samples_stamped_ahead_of_the_imu_are_flagged_stale_and_counted(fi
         used = (f & NavFlags.MAG_USED) > 0
         if lead_s == 0.0:
             assert not stale.any() and used.mean() > 0.5
+            for k in range(1, 21):  # the IMU goes quiet, the field goes on
+                nav.push_mag(MagSample(int(s.t_ns[-1]) + k * 5_000_000, s.m_b[-1].tolist()))
             assert nav.counters.mag_ahead == 0
         else:
             assert stale.all() and not used.any()

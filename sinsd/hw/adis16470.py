@@ -297,7 +297,8 @@ class Adis16470Stats:
     skipped_edges: int = 0
     """Edges queued before a burst beyond its DATA_CNTR step (a glitch on the line, edges
     delivered late together): passed over, the sample stamped with the newest of them,
-    so that a stamp that fell behind its sample does not stay behind."""
+    so that a stamp that fell behind its sample does not stay behind (lost ones are in
+    ``lost_edges``)."""
 
 
 _Values = tuple[

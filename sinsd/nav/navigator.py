@@ -249,7 +249,6 @@ class _Vibration:
         "_rest_kept",
         "_rest_mark",
         "_rest_n",
-        "_rest_span_s",
         "_rest_sum",
         "_rest_sum2",
         "_s",
@@ -284,12 +283,11 @@ class _Vibration:
         """How much more the average spreads at the rest than over white noise (≥ 1)."""
         self._rest_sum = self._rest_sum2 = 0.0
         self._rest_n = 0
-        self._rest_span_s = 0.0
-        self._rest_mark = [0.0, 0.0, 0.0]
+        self._rest_mark: tuple[float, float, int] = (0.0, 0.0, 0)
         """The rest's sums (Σms, Σms², n) at the last window's end; ``_rest_kept`` at the
         one before: what ``set_noise`` takes, so that the start of the motion that ends
         a rest is not counted as its noise."""
-        self._rest_kept = [0.0, 0.0, 0.0]
+        self._rest_kept: tuple[float, float, int] = (0.0, 0.0, 0)
         self._sum = self._weight = self._weight2 = 0.0
         """The average's sum, its weight and the sum of its weights' squares (of a sum
         that started at 0)."""
@@ -359,22 +357,21 @@ class _Vibration:
             self._rest_sum += ms
             self._rest_sum2 += ms * ms
             self._rest_n += 1
-            self._rest_span_s += self._dt_s
-            if self._rest_span_s >= self._window_s:
-                self._rest_span_s -= self._window_s
-                kept, mark = self._rest_kept, self._rest_mark
-                kept[0], kept[1], kept[2] = mark
-                mark[0], mark[1], mark[2] = self._rest_sum, self._rest_sum2, self._rest_n
+            if (self._rest_n - self._rest_mark[2]) * self._dt_s >= self._window_s:
+                self._rest_kept = self._rest_mark
+                self._rest_mark = (self._rest_sum, self._rest_sum2, self._rest_n)
 
     def set_noise(self, fallback_ms_rad2_s2: float, floor_ms_rad2_s2: float) -> None:
         """The rest noise: the mean of what ``add_rest`` counted up to one to two windows
-        before now (all of it if that is nothing; a rest too short to average: what the
-        high pass keeps of white noise of ``fallback_ms_rad2_s2``), at least what it
-        keeps of white noise of ``floor_ms_rad2_s2`` (rad²/s²)."""
+        before now (if that is nothing, up to the last window's end, else all of it; a
+        rest too short to average: what the high pass keeps of white noise of
+        ``fallback_ms_rad2_s2``), at least what it keeps of white noise of
+        ``floor_ms_rad2_s2`` (rad²/s²)."""
         total, total2, n = self._rest_kept
         if not n:
+            total, total2, n = self._rest_mark
+        if not n:
             total, total2, n = self._rest_sum, self._rest_sum2, self._rest_n
-        n = round(n)
         mean = total / n if n else self.gain * fallback_ms_rad2_s2
         self._noise_ms = max(mean, self.gain * floor_ms_rad2_s2)
         # Over white noise a sum of 3 squares spreads by √(2/3) of its mean, the average
@@ -958,7 +955,8 @@ class Navigator:
         mag_ok = False
         if self._take_mag(t_ns):
             if self._relearn_mag_gates:
-                # A new calibration: this sample's norm and dip are the references.
+                # A new calibration, or a field's first sample: its norm and dip are the
+                # references.
                 self._relearn_mag_gates = False
                 gating.mag_norm.reference = math.sqrt(float(self._m_b @ self._m_b))
                 gating.mag_dip.reference = dip_angle_rad(self._up_b, self._m_b)
@@ -1175,7 +1173,8 @@ class Navigator:
         R[3, 3] += t
 
     def _relearn_field_reference(self) -> None:
-        """After a magnetometer recovery, point m_n0 at the re-learned dip angle."""
+        """After a magnetometer recovery, a new calibration or a field's start, point m_n0
+        at the re-learned dip angle."""
         dip = self.gating.mag_dip.reference
         self.m_n0 = math.cos(dip) * self._horiz_n - math.sin(dip) * self._up_n
         self.wahba.set_references(self.a_n0, self.m_n0)

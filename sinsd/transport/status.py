@@ -45,7 +45,7 @@ class ImuHealth:
     unmatched_edges: int = 0
     skipped_edges: int = 0
     """Data-ready edges queued before a burst beyond its DATA_CNTR step, passed over (a
-    glitch on the line, edges delivered late together)."""
+    glitch on the line, edges delivered late together; lost ones are in ``lost_edges``)."""
     diag_errors: int = 0
     counter_restarts: int = 0
     spurious_wakeups: int = 0
