@@ -838,8 +838,10 @@ class Navigator:
         self.a_n0, self.m_n0 = a_n0.astype(float), m_n0.astype(float)
         self._up_n = np.array(up_n, dtype=float)
         self._u_quat[1:] = self._up_n
-        h = self.m_n0 - float(self.m_n0 @ self._up_n) * self._up_n
-        self._horiz_n = h / np.linalg.norm(h)
+        self._horiz_n = np.zeros(3)
+        # (A vertical field, at a magnetic pole, has no direction: any horizontal one.)
+        self._point_horizontal(np.eye(3)[int(np.argmin(np.abs(self._up_n)))])
+        self._point_horizontal(self.m_n0)
         q0 = (
             quat.IDENTITY.copy()
             if p.frame == "initial"
@@ -1131,16 +1133,22 @@ class Navigator:
         self._mag_enabled = True
         self.counters.field_started += 1
         if self.params.frame == "initial":
-            m_n = quat.rotate(self.ins.q_nb if self._eskf else self.filter.q_nb, self._m_b)
-            h = m_n - float(m_n @ self._up_n) * self._up_n
-            norm = float(np.linalg.norm(h))
-            if norm > 1e-9:
-                self._horiz_n[:] = h / norm
+            self._point_horizontal(
+                quat.rotate(self.ins.q_nb if self._eskf else self.filter.q_nb, self._m_b)
+            )
         if self._eskf:
             self.ins.north_n[:] = self._horiz_n
             self.ins.relearn_field()
         else:
             self._relearn_mag_gates = True
+
+    def _point_horizontal(self, v_n: np.ndarray) -> None:
+        """``_horiz_n``, the field reference's horizontal direction: the unit horizontal
+        part of ``v_n`` (nav axes), kept as it was when ``v_n`` is vertical."""
+        h = v_n - float(v_n @ self._up_n) * self._up_n
+        norm = float(np.linalg.norm(h))
+        if norm > 1e-9:
+            self._horiz_n[:] = h / norm
 
     def _mag_forward(self, age_s: float) -> None:
         """Carry the field sample to the IMU step time: dm_b/dt = −ω × m_b."""
