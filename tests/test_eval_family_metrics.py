@@ -190,3 +190,18 @@ def test_a_stand_of_the_truth_without_a_zero_velocity_is_a_missed_rest():
     assert eval_family.metrics(run, out)["missed_rests"] == 1
     run.v_n_m_s[:] = 0.0  # standing throughout, the zero velocity at 12 s is in it
     assert eval_family.metrics(run, out)["missed_rests"] == 0
+
+
+def test_the_wide_set_and_the_rate_filter_choose_runs(capsys):
+    """``--set wide`` counts its seeds from 200; ``--rate`` keeps runs of those IMU rates
+    only, and a list that keeps none (or is no list of numbers) is refused."""
+    from sinsd.sim.family import draw
+
+    spec = draw(200)
+    other = 100.0 if spec.imu_rate_hz != 100.0 else 200.0
+    for argv in (["--rate", f"{other:g}"], ["--rate", "fast"]):
+        with pytest.raises(SystemExit) as exc:
+            eval_family.main(["--set", "wide", "--seeds", "0", *argv])
+        assert exc.value.code == 2
+    err = capsys.readouterr().err
+    assert "no runs left" in err and "--rate: not a list of numbers" in err

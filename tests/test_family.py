@@ -19,6 +19,7 @@ from sinsd.conventions import DEG, G0_M_S2
 from sinsd.nav import quat
 from sinsd.sim.family import (
     DEV_SEEDS,
+    DEV_WIDE_SEEDS,
     IMU_RATES_HZ,
     KINDS,
     REPORT_SEEDS,
@@ -67,6 +68,8 @@ def test_draw_is_deterministic(first_draws):
 
 def test_seed_sets_are_disjoint():
     assert set(DEV_SEEDS).isdisjoint(REPORT_SEEDS)
+    assert set(DEV_WIDE_SEEDS).isdisjoint(REPORT_SEEDS)
+    assert set(DEV_WIDE_SEEDS).isdisjoint(DEV_SEEDS)
     assert len(DEV_SEEDS) >= len(REPORT_SEEDS) >= 50
 
 

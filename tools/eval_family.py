@@ -35,10 +35,12 @@ so the truth is taken relative to its position then):
 
 Summaries by vehicle kind (and over all runs) and by IMU rate give the median, the mean
 and the worst run, and the share of runs that end within 1 % and 3 % of their path. Seeds are
-fixed: a rerun gives the same numbers. Use ``--set dev`` while developing; the report
-set is for reporting, never for tuning (see ``sinsd.sim.family``).
+fixed: a rerun gives the same numbers. Use ``--set dev`` while developing (``--set wide``
+for one kind at one rate: nine times the seeds); the report set is for reporting, never
+for tuning (see ``sinsd.sim.family``).
 
     python tools/eval_family.py --set dev --seeds 0-19
+    python tools/eval_family.py --set wide --kind chair --rate 100
     python tools/eval_family.py --set report --markdown family.md --json family.json
     python tools/eval_family.py --config chair.toml --kind chair,wheeled --seeds 0-39
 """
@@ -66,9 +68,18 @@ from sinsd.nav.eskf import EskfParams
 from sinsd.nav.navigator import Navigator, NavigatorParams
 from sinsd.pipeline import Pipeline
 from sinsd.samples import ImuSample, MagSample, NavFlags, NavSolution
-from sinsd.sim.family import DEV_SEEDS, KINDS, REPORT_SEEDS, FamilyRun, ScenarioSpec, draw, render
+from sinsd.sim.family import (
+    DEV_SEEDS,
+    DEV_WIDE_SEEDS,
+    KINDS,
+    REPORT_SEEDS,
+    FamilyRun,
+    ScenarioSpec,
+    draw,
+    render,
+)
 
-SETS = {"dev": DEV_SEEDS, "report": REPORT_SEEDS}
+SETS = {"dev": DEV_SEEDS, "wide": DEV_WIDE_SEEDS, "report": REPORT_SEEDS}
 MIN_PATH_M = 1.0
 """Runs with less horizontal path than this have no % of path."""
 VAR_FLOOR_M2 = 1e-6
@@ -489,6 +500,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--set", choices=tuple(SETS), default="dev", help="seed set (default dev)")
     p.add_argument("--seeds", help="subset of the set, e.g. 0-19 or 3,5,8 (default: all)")
     p.add_argument("--kind", help=f"vehicle kinds to keep, comma-separated ({', '.join(KINDS)})")
+    p.add_argument("--rate", help="IMU rates to keep, Hz, comma-separated (e.g. 100,200)")
     p.add_argument("--jobs", type=int, default=2, help="worker processes (default 2)")
     p.add_argument("--markdown", type=Path, help="write the tables here")
     p.add_argument("--json", type=Path, help="write every number here")
@@ -507,6 +519,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         if unknown:
             p.error(f"--kind: unknown {sorted(unknown)}; known: {', '.join(KINDS)}")
         specs = [s for s in specs if s.kind in kinds]
+    if args.rate:
+        try:
+            rates = {float(r) for r in args.rate.split(",") if r.strip()}
+        except ValueError:
+            p.error(f"--rate: not a list of numbers: {args.rate!r}")
+        specs = [s for s in specs if s.imu_rate_hz in rates]
     if not specs:
         p.error("no runs left to evaluate")
     # Longest first, so that the workers finish together.

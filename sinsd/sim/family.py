@@ -51,7 +51,8 @@ accelerometer; robots and some chairs).
   (the same or its own) for the magnetometer. The spec carries the ``C_bs`` the
   navigator must be configured with.
 
-**Seeds.** :data:`DEV_SEEDS` are for development: look at them, tune on them.
+**Seeds.** :data:`DEV_SEEDS` (and :data:`DEV_WIDE_SEEDS`, nine times as many, for one
+kind at one rate) are for development: look at them, tune on them.
 :data:`REPORT_SEEDS` are for the numbers that are reported: they are never tuned on,
 looked at run by run, or used to choose between variants — only run, once a variant is
 chosen on the development seeds, to report it. The two sets are disjoint.
@@ -106,6 +107,7 @@ from sinsd.sim.trajectory import (
 
 __all__ = [
     "DEV_SEEDS",
+    "DEV_WIDE_SEEDS",
     "IMU_RATES_HZ",
     "KINDS",
     "MAG_TMRCS",
@@ -142,6 +144,10 @@ the short runs (the report set then runs in about a quarter of an hour on two co
 
 DEV_SEEDS: Final = range(0, 200)
 """Seeds to develop on: look at them run by run, tune on them."""
+DEV_WIDE_SEEDS: Final = range(200, 2000)
+"""More seeds to develop on, drawn the same way, for a kind at one rate, of which the
+200 hold a dozen runs (these hold 119 chairs at 100 Hz): a development set as
+:data:`DEV_SEEDS` is, disjoint from it and from the report set."""
 REPORT_SEEDS: Final = range(10_000, 10_100)
 """Seeds to report on. Never tuned on: no threshold, switch or variant is chosen by
 looking at these runs; they are run once a variant is fixed on :data:`DEV_SEEDS`, and
