@@ -55,6 +55,7 @@ from numpy.linalg import _umath_linalg as _lapack  # gufuncs that accept out=
 from sinsd.conventions import DEG
 from sinsd.nav import kernels, quat
 from sinsd.nav.kernels import (
+    X_A_DRAG,
     X_A_LP,
     X_AN,
     X_BA,
@@ -512,6 +513,8 @@ class EskfCounters:
     """Samples of a proposed rest that the filter's velocity contradicted."""
     rest_accelerating: int = 0
     """Samples of a proposed rest that the filter's linear acceleration contradicted."""
+    rest_acc_changed: int = 0
+    """Samples of a proposed rest whose acceleration had changed since it began."""
     zupt_rotating: int = 0
     """Zero-velocity updates while the gyro showed rotation (sway, a turn in place)."""
     rest_forced: int = 0
@@ -566,6 +569,14 @@ class ErrorStateFilter:
         )
         self._r_acc = 0.0
         self._r_gyro = 0.0
+        # A rest's hold (_hold_step): its length (< 0: none), the drag-free low-passed
+        # acceleration where it began, at the last step and its integral since; the
+        # rotation variance the gyro's rate errors added since it began.
+        self._hold_s = -1.0
+        self._hold_u0 = self._hold_u_prev = self._hold_int = (0.0, 0.0, 0.0)
+        self._hold_rot_var = self._hold_d2 = 0.0
+        """(and the last change test's |change|², m²/s⁴, and whether it refused the rest)"""
+        self._hold_refused = False
         # Field reference.
         self.mag_norm_ref = 0.0
         self.mag_dip_ref = 0.0
@@ -667,6 +678,8 @@ class ErrorStateFilter:
         """Estimated linear acceleration of the last step, nav axes, m/s²."""
         self._a_lp = x[X_A_LP : X_A_LP + 3]
         """Linear acceleration low-passed over ``rest_acc_tau_s``, nav axes, m/s²."""
+        self._a_drag = x[X_A_DRAG : X_A_DRAG + 3]
+        """What the corrections since the rest's hold began added to ``_a_lp``, m/s²."""
 
     def _bind_C(self) -> None:
         self._Ct = self._C.T
@@ -726,6 +739,8 @@ class ErrorStateFilter:
         self.b_a.fill(0.0)
         self.a_n.fill(0.0)
         self._a_lp.fill(0.0)
+        self._a_drag.fill(0.0)
+        self._hold_s = -1.0
         self._excess_P_stale = True
         self._kernel_stale = self._coefficients_stale = True
         self._dyn2 = 0.0
@@ -1119,11 +1134,12 @@ class ErrorStateFilter:
         # made it: C f turns by δθ × C f, and C δb_a leaves it.
         cx, cy, cz = self._Cf.tolist()
         (c00, c01, c02), (c10, c11, c12), (c20, c21, c22) = self._C.tolist()
-        al = self._a_lp
-        lx, ly, lz = al.tolist()
-        al[0] = lx + (ty * cz - tz * cy) - (c00 * dax + c01 * day + c02 * daz)
-        al[1] = ly + (tz * cx - tx * cz) - (c10 * dax + c11 * day + c12 * daz)
-        al[2] = lz + (tx * cy - ty * cx) - (c20 * dax + c21 * day + c22 * daz)
+        dlx = (ty * cz - tz * cy) - (c00 * dax + c01 * day + c02 * daz)
+        dly = (tz * cx - tx * cz) - (c10 * dax + c11 * day + c12 * daz)
+        dlz = (tx * cy - ty * cx) - (c20 * dax + c21 * day + c22 * daz)
+        for a in (self._a_lp, self._a_drag):
+            lx, ly, lz = a.tolist()
+            a[0], a[1], a[2] = lx + dlx, ly + dly, lz + dlz
         # q ← exp(δθ) ⊗ q, renormalised.
         q = self.q_nb
         q0, q1, q2, q3 = quat.mul_normalized_scalar(quat.exp_scalar(tx, ty, tz), q.tolist())
@@ -1417,8 +1433,19 @@ class ErrorStateFilter:
             self._proposal_s = 0.0
             self._speed_proposal = math.sqrt(_dot(self.v_n, self.v_n))
         np.matmul(u.y, self._S_proposal_inv, out=u.ySinv)
+        changed = self._hold_step(dt_s)  # (the hold follows every step of the rest)
         moving = self._quad(u) > self._rest_gate
         accelerating = not moving and self._accelerating()
+        changed = changed and not (moving or accelerating)
+        self.counters.rest_acc_changed += changed
+        if changed and not self._hold_refused:
+            # The rest may have been a motion since it began: its zero velocity is known
+            # no better than the change seen, over the rest's length.
+            self._hold_refused = True
+            w = self._hold_d2 * self._hold_s * self._hold_s
+            for i in range(3):
+                self.P[3 + i, 3 + i] += w
+        accelerating = accelerating or changed
         if accelerating and rate_quiet and p.rest_acc_max_s is not None:
             self._acc_refused_s += dt_s
             if self._acc_refused_s >= p.rest_acc_max_s:
@@ -1491,6 +1518,87 @@ class ErrorStateFilter:
         np.matmul(u.y, u.Sinv, out=u.ySinv)
         return self._quad(u) > self._rest_gate
 
+    def _hold_step(self, dt_s: float) -> bool:
+        """The rest's hold over a filter step of ``dt_s``; whether its linear
+        acceleration has changed since the rest began (χ², rest level): a push begun
+        gently, a braking not yet over, which the rest's own corrections would
+        otherwise take into tilt and bias, hiding it from :meth:`_accelerating`.
+
+        Carried by the gyro alone, a body at rest keeps its specific force. ``u`` is the
+        low-passed acceleration with the corrections made since the rest began taken out
+        (``_a_drag``); its low pass restarted there (the latest ``rest_acc_tau_s``) is
+        compared with the mean of the rest's samples, against their white noise (the two
+        share samples) and what the gyro's bias and noise turn gravity by between their
+        mean times; the first ``rest_acc_tau_s`` is not tested. A turn moves the frame
+        the gyro carries by its rate errors (``gyro_rate_error``): once that is more
+        than the low pass's own noise, the hold begins anew."""
+        dts = self._dt_sample
+        if dts <= 0.0:
+            return False
+        lx, ly, lz = self._a_lp.tolist()
+        tau = self.params.rest_acc_tau_s
+        alpha = min(dts / tau, 1.0)
+        g2 = self.g * self.g
+        if self._hold_s >= 0.0:
+            wx, wy, wz = self.omega_b.tolist()
+            self._hold_rot_var += self._gyro_err2 * (wx * wx + wy * wy + wz * wz) * dt_s
+            if g2 * self._hold_rot_var > self._r_acc * alpha / (2.0 - alpha):
+                self._hold_s = -1.0
+        if self._hold_s < 0.0:
+            self._hold_s = self._hold_rot_var = self._hold_d2 = 0.0
+            self._hold_refused = False
+            self._hold_u0 = self._hold_u_prev = (lx, ly, lz)
+            self._hold_int = (0.0, 0.0, 0.0)
+            self._a_drag.fill(0.0)
+            return False
+        ex, ey, ez = self._a_drag.tolist()
+        ux, uy, uz = lx - ex, ly - ey, lz - ez
+        px, py, pz = self._hold_u_prev
+        ix, iy, iz = self._hold_int
+        h = 0.5 * dt_s
+        ix, iy, iz = ix + h * (px + ux), iy + h * (py + uy), iz + h * (pz + uz)
+        self._hold_int = (ix, iy, iz)
+        self._hold_u_prev = (ux, uy, uz)
+        t = self._hold_s = self._hold_s + dt_s
+        if t < tau:
+            return False
+        tau_f = dts / alpha  # (the low pass's Δ/α in seconds)
+        n = t / dts
+        beta = (1.0 - alpha) ** n
+        nb = 1.0 - beta
+        # Var(fast − mean) per axis for white noise, in one sample's units: the
+        # restarted low pass's Σw² = α(1 − β²)/((2 − α)(1 − β)²) less the mean's 1/n.
+        w2 = alpha * (1.0 + beta) / ((2.0 - alpha) * nb)
+        var = self._r_acc * max(w2 - 1.0 / n, 0.0) + g2 * self._hold_rot_var
+        # Mean ages: the low pass's τ − tβ/(1 − β) (continuous), the mean's t/2.
+        lag = 0.5 * t - max(tau_f - t * beta / nb, 0.0)
+        if lag > 0.0:
+            var += g2 * (self._horizontal_bg2() * lag * lag + self._r_gyro * dts * lag)
+        if var <= 0.0:
+            return False
+        x0, y0, z0 = self._hold_u0
+        d2 = 0.0
+        # The mean from the low pass's integral: Σa = Σa_lp + Δa_lp/α.
+        for u, u0, i in ((ux, x0, ix), (uy, y0, iy), (uz, z0, iz)):
+            d = (u - beta * u0) / nb - (i + tau_f * (u - u0)) / t
+            d2 += d * d
+        self._hold_d2 = d2
+        return d2 > self._rest_gate * var
+
+    def _horizontal_bg2(self) -> float:
+        """Variance of the gyro bias's error about one horizontal axis, (rad/s)²: tr P_bg
+        less its part about up (wᵀ P_bg w, w = Cᵀ up_n), halved."""
+        (c00, c01, c02), (c10, c11, c12), (c20, c21, c22) = self._C.tolist()
+        ux, uy, uz = self._up_f
+        w = (
+            c00 * ux + c10 * uy + c20 * uz,
+            c01 * ux + c11 * uy + c21 * uz,
+            c02 * ux + c12 * uy + c22 * uz,
+        )
+        Pb = self.P[BG, BG].tolist()
+        about_up = sum(w[i] * Pb[i][j] * w[j] for i in range(3) for j in range(3))
+        return max(0.5 * (Pb[0][0] + Pb[1][1] + Pb[2][2] - about_up), 0.0)
+
     def _onset_R(self, u: _Meas, dt_s: float) -> None:
         """R of a taken rest's zero velocity over the step of ``dt_s`` that ends now.
 
@@ -1540,6 +1648,7 @@ class ErrorStateFilter:
     def rest_ended(self, dt_s: float) -> None:
         """The detector sees motion: a rest proposal is over."""
         self._refused_s = self._acc_refused_s = 0.0
+        self._hold_s = -1.0
         self._onset_s = -1.0
         if self._proposed:
             self._proposal_s += dt_s

@@ -31,18 +31,19 @@ X_BA = 13  # accelerometer bias, body, m/s²
 X_OM = 16  # bias-corrected rate of the last sample, body, rad/s
 X_AN = 19  # linear acceleration of the last sample, nav, m/s²
 X_A_LP = 22  # that low-passed over rest_acc_tau_s, nav, m/s²
-X_CF_SUM = 25  # ∫ C f̂ dt since the last propagation, m/s
-X_W_SUM = 28  # ∫ ω_m dt since then, rad
-X_F_M_LAST = 31  # the last measured specific force, turned to the sample's end, body
-X_CF_LAST = 34  # C f̂ of the last sample, nav
-X_P_PREV = 37  # position before the last sample, m
-X_W_LAST = 40  # the last measured rate, body, rad/s
-X_DYN2 = 43  # dynamics seen, m²/s⁴
-X_EXCESS_S = 44  # how long the horizontal excess has lasted, s
-X_DT_SUM = 45  # time integrated since the last propagation, s
-X_N_SUM = 46  # samples integrated since then
-X_DT_SAMPLE = 47  # the last sample's period, s
-N_X = 48
+X_A_DRAG = 25  # what the corrections since it was zeroed added to it, nav, m/s²
+X_CF_SUM = 28  # ∫ C f̂ dt since the last propagation, m/s
+X_W_SUM = 31  # ∫ ω_m dt since then, rad
+X_F_M_LAST = 34  # the last measured specific force, turned to the sample's end, body
+X_CF_LAST = 37  # C f̂ of the last sample, nav
+X_P_PREV = 40  # position before the last sample, m
+X_W_LAST = 43  # the last measured rate, body, rad/s
+X_DYN2 = 46  # dynamics seen, m²/s⁴
+X_EXCESS_S = 47  # how long the horizontal excess has lasted, s
+X_DT_SUM = 48  # time integrated since the last propagation, s
+X_N_SUM = 49  # samples integrated since then
+X_DT_SAMPLE = 50  # the last sample's period, s
+N_X = 51
 
 # Coefficients, c.
 C_G = 0  # |gravity|, m/s²
@@ -324,10 +325,16 @@ def _inject(x: np.ndarray, dx: np.ndarray, Cf: np.ndarray, C: np.ndarray) -> Non
     tx, ty, tz = dx[0], dx[1], dx[2]
     dax, day, daz = dx[12], dx[13], dx[14]
     cx, cy, cz = Cf[0], Cf[1], Cf[2]
-    j = X_A_LP
-    x[j] += (ty * cz - tz * cy) - (C[0, 0] * dax + C[0, 1] * day + C[0, 2] * daz)
-    x[j + 1] += (tz * cx - tx * cz) - (C[1, 0] * dax + C[1, 1] * day + C[1, 2] * daz)
-    x[j + 2] += (tx * cy - ty * cx) - (C[2, 0] * dax + C[2, 1] * day + C[2, 2] * daz)
+    dlx = (ty * cz - tz * cy) - (C[0, 0] * dax + C[0, 1] * day + C[0, 2] * daz)
+    dly = (tz * cx - tx * cz) - (C[1, 0] * dax + C[1, 1] * day + C[1, 2] * daz)
+    dlz = (tx * cy - ty * cx) - (C[2, 0] * dax + C[2, 1] * day + C[2, 2] * daz)
+    j, k = X_A_LP, X_A_DRAG
+    x[j] += dlx
+    x[j + 1] += dly
+    x[j + 2] += dlz
+    x[k] += dlx
+    x[k + 1] += dly
+    x[k + 2] += dlz
     # q ← exp(δθ) ⊗ q, renormalised.
     _turn(x, tx, ty, tz, False)
     w, qx, qy, qz = x[X_Q], x[X_Q + 1], x[X_Q + 2], x[X_Q + 3]
