@@ -192,16 +192,37 @@ def test_a_stand_of_the_truth_without_a_zero_velocity_is_a_missed_rest():
     assert eval_family.metrics(run, out)["missed_rests"] == 0
 
 
-def test_the_wide_set_and_the_rate_filter_choose_runs(capsys):
-    """``--set wide`` counts its seeds from 200; ``--rate`` keeps runs of those IMU rates
-    only, and a list that keeps none (or is no list of numbers) is refused."""
+def test_the_kind_and_rate_lists_choose_runs():
+    """``--kind`` and ``--rate`` keep the runs of those kinds and IMU rates (both lists at
+    once: both hold), and a kind not known or a rate that is no number is refused by
+    name."""
     from sinsd.sim.family import draw
 
-    spec = draw(200)
-    other = 100.0 if spec.imu_rate_hz != 100.0 else 200.0
-    for argv in (["--rate", f"{other:g}"], ["--rate", "fast"]):
-        with pytest.raises(SystemExit) as exc:
-            eval_family.main(["--set", "wide", "--seeds", "0", *argv])
-        assert exc.value.code == 2
-    err = capsys.readouterr().err
-    assert "no runs left" in err and "--rate: not a list of numbers" in err
+    specs = [draw(s) for s in range(200, 260)]
+    kept = eval_family.select(specs, "chair,wheeled", "100, 2000")
+    assert kept and all(s.kind in ("chair", "wheeled") for s in kept)
+    assert all(s.imu_rate_hz in (100.0, 2000.0) for s in kept)
+    assert len(kept) == sum(
+        s.kind in ("chair", "wheeled") and s.imu_rate_hz in (100.0, 2000.0) for s in specs
+    )
+    assert eval_family.select(specs, None, None) == specs
+    with pytest.raises(ValueError, match="--kind: unknown"):
+        eval_family.select(specs, "boat", None)
+    with pytest.raises(ValueError, match="--rate: not a list of numbers"):
+        eval_family.select(specs, None, "fast")
+
+
+def test_seed_lists_count_from_the_report_set_only():
+    """``0-19`` of the report set is 10000–10019; the wide set's numbers are its seeds
+    (``200-209``), and one below it is refused rather than moved."""
+    from sinsd.sim.family import DEV_WIDE_SEEDS, REPORT_SEEDS
+
+    assert eval_family.parse_seeds("0-2", REPORT_SEEDS) == [10000, 10001, 10002]
+    assert eval_family.parse_seeds("200-202,1999", DEV_WIDE_SEEDS, relative=False) == [
+        200,
+        201,
+        202,
+        1999,
+    ]
+    with pytest.raises(ValueError, match="seed 192 is not in the set"):
+        eval_family.parse_seeds("192", DEV_WIDE_SEEDS, relative=False)

@@ -476,9 +476,10 @@ def markdown_report(report: dict[str, object]) -> str:
 # --- command line -------------------------------------------------------------------------
 
 
-def parse_seeds(text: str, seeds: range) -> list[int]:
-    """``0-19``, ``3,5,8-9``: seeds of the set; numbers below its first seed count from it
-    (``0-19`` of the report set is 10000–10019)."""
+def parse_seeds(text: str, seeds: range, relative: bool = True) -> list[int]:
+    """``0-19``, ``3,5,8-9``: seeds of the set; with ``relative``, numbers below its first
+    seed count from it (``0-19`` of the report set is 10000–10019); without, every
+    number is a seed (the wide set's 200–1999, whose numbers overlap their offsets)."""
     out: list[int] = []
     for part in text.split(","):
         part = part.strip()
@@ -487,11 +488,29 @@ def parse_seeds(text: str, seeds: range) -> list[int]:
         lo, sep, hi = part.partition("-")
         a, b = int(lo), int(hi) if sep else int(lo)
         for n in range(a, b + 1):
-            s = n + seeds.start if n < seeds.start else n
+            s = n + seeds.start if relative and n < seeds.start else n
             if s not in seeds:
                 raise ValueError(f"seed {n} is not in the set ({seeds.start}–{seeds.stop - 1})")
             out.append(s)
     return sorted(set(out))
+
+
+def select(specs: list[ScenarioSpec], kind: str | None, rate: str | None) -> list[ScenarioSpec]:
+    """The runs of the vehicle kinds and IMU rates (Hz) in the comma-separated lists, if
+    given; ValueError naming an unknown kind or a rate that is no number."""
+    if kind:
+        kinds = {k.strip() for k in kind.split(",") if k.strip()}
+        unknown = kinds - set(KINDS)
+        if unknown:
+            raise ValueError(f"--kind: unknown {sorted(unknown)}; known: {', '.join(KINDS)}")
+        specs = [s for s in specs if s.kind in kinds]
+    if rate:
+        try:
+            rates = {float(r) for r in rate.split(",") if r.strip()}
+        except ValueError:
+            raise ValueError(f"--rate: not a list of numbers: {rate!r}") from None
+        specs = [s for s in specs if s.imu_rate_hz in rates]
+    return specs
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -507,24 +526,19 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = p.parse_args(argv)
     seeds_range = SETS[args.set]
     try:
-        seeds = parse_seeds(args.seeds, seeds_range) if args.seeds else list(seeds_range)
+        seeds = (
+            parse_seeds(args.seeds, seeds_range, relative=args.set == "report")
+            if args.seeds
+            else list(seeds_range)
+        )
     except ValueError as exc:
         p.error(f"--seeds: {exc}")
     config_path = str(args.config) if args.config else None
     _base_params(config_path)  # a bad file fails here, not in every worker
-    specs = [draw(s) for s in seeds]
-    if args.kind:
-        kinds = {k.strip() for k in args.kind.split(",") if k.strip()}
-        unknown = kinds - set(KINDS)
-        if unknown:
-            p.error(f"--kind: unknown {sorted(unknown)}; known: {', '.join(KINDS)}")
-        specs = [s for s in specs if s.kind in kinds]
-    if args.rate:
-        try:
-            rates = {float(r) for r in args.rate.split(",") if r.strip()}
-        except ValueError:
-            p.error(f"--rate: not a list of numbers: {args.rate!r}")
-        specs = [s for s in specs if s.imu_rate_hz in rates]
+    try:
+        specs = select([draw(s) for s in seeds], args.kind, args.rate)
+    except ValueError as exc:
+        p.error(str(exc))
     if not specs:
         p.error("no runs left to evaluate")
     # Longest first, so that the workers finish together.

@@ -352,7 +352,7 @@ class EskfParams:
         unit="s",
         gt=0,
         doc="the longest the body's linear acceleration lasts with its velocity at zero and "
-        "a quiet gyro: a rest the acceleration test alone refuses for longer is taken (the "
+        "a quiet gyro: a rest the acceleration's level test alone refuses for longer is taken (the "
         "acceleration is then the tilt's error beyond its variance, which the rest's zero "
         "velocity and gravity correct); unset: never (a vehicle may brake steadily for "
         "seconds); hand-held: 0.5 (against 0.25, 1 and unset on the development seeds "
@@ -575,8 +575,9 @@ class ErrorStateFilter:
         self._hold_s = -1.0
         self._hold_u0 = self._hold_u_prev = self._hold_int = (0.0, 0.0, 0.0)
         self._hold_rot_var = self._hold_d2 = 0.0
-        """(and the last change test's |change|², m²/s⁴, and whether it refused the rest)"""
         self._hold_refused = False
+        """(_hold_u*, m/s²; _hold_int, m/s; _hold_rot_var, rad²; _hold_d2, the last change
+        test's |change|², m²/s⁴; _hold_refused, whether the test has refused in this hold)"""
         # Field reference.
         self.mag_norm_ref = 0.0
         self.mag_dip_ref = 0.0
@@ -679,7 +680,8 @@ class ErrorStateFilter:
         self._a_lp = x[X_A_LP : X_A_LP + 3]
         """Linear acceleration low-passed over ``rest_acc_tau_s``, nav axes, m/s²."""
         self._a_drag = x[X_A_DRAG : X_A_DRAG + 3]
-        """What the corrections since the rest's hold began added to ``_a_lp``, m/s²."""
+        """What the corrections since it was last zeroed (a hold's start) added to
+        ``_a_lp``, nav axes, m/s²."""
 
     def _bind_C(self) -> None:
         self._Ct = self._C.T
@@ -1412,7 +1414,9 @@ class ErrorStateFilter:
         angular rate as measurements.
 
         ``rate_ms_rad2_s2``: the detector's mean |ω − b|² over its window, what the rate
-        does at this rest beyond the gyro's noise. Returns whether the rest was taken."""
+        does at this rest beyond the gyro's noise. Three tests may refuse it: the
+        velocity, the acceleration's level (:meth:`_accelerating`) and its change since
+        the rest began (:meth:`_hold_step`). Returns whether the rest was taken."""
         p, u = self.params, self._zero_v
         np.negative(self.v_n, out=u.y)
         # Tested against one rest velocity's spread; applied at its worth over dt_s.
@@ -1436,16 +1440,6 @@ class ErrorStateFilter:
         changed = self._hold_step(dt_s)  # (the hold follows every step of the rest)
         moving = self._quad(u) > self._rest_gate
         accelerating = not moving and self._accelerating()
-        changed = changed and not (moving or accelerating)
-        self.counters.rest_acc_changed += changed
-        if changed and not self._hold_refused:
-            # The rest may have been a motion since it began: its zero velocity is known
-            # no better than the change seen, over the rest's length.
-            self._hold_refused = True
-            w = self._hold_d2 * self._hold_s * self._hold_s
-            for i in range(3):
-                self.P[3 + i, 3 + i] += w
-        accelerating = accelerating or changed
         if accelerating and rate_quiet and p.rest_acc_max_s is not None:
             self._acc_refused_s += dt_s
             if self._acc_refused_s >= p.rest_acc_max_s:
@@ -1453,10 +1447,15 @@ class ErrorStateFilter:
                 accelerating = False
         else:
             self._acc_refused_s = 0.0
-        forced = moving or accelerating
+        # (a change is motion, never the tilt's error that rest_acc_max_s lets through)
+        changed = changed and not (moving or accelerating)
+        if changed and not self._hold_refused:
+            self._widen_held_velocity()
+        forced = moving or accelerating or changed
         if forced:
             self.counters.rest_refused += moving
             self.counters.rest_accelerating += accelerating
+            self.counters.rest_acc_changed += changed
             # Only a gyro as quiet as the accelerometer makes a long glide implausible.
             self._refused_s = self._refused_s + dt_s if rate_quiet else 0.0
             if self._refused_s < p.rest_glide_max_s:
@@ -1578,12 +1577,27 @@ class ErrorStateFilter:
             return False
         x0, y0, z0 = self._hold_u0
         d2 = 0.0
-        # The mean from the low pass's integral: Σa = Σa_lp + Δa_lp/α.
+        # The samples' mean from the low pass's: Σ₁ᴺ a = Σ₀ᴺ⁻¹ a_lp + (a_lp,N − a_lp,0)/α,
+        # the trapezoid's integral being dts Σ₀ᴺ⁻¹ a_lp + dts (a_lp,N − a_lp,0)/2.
+        k_mean = tau_f - 0.5 * dts
         for u, u0, i in ((ux, x0, ix), (uy, y0, iy), (uz, z0, iz)):
-            d = (u - beta * u0) / nb - (i + tau_f * (u - u0)) / t
+            d = (u - beta * u0) / nb - (i + k_mean * (u - u0)) / t
             d2 += d * d
         self._hold_d2 = d2
         return d2 > self._rest_gate * var
+
+    def _widen_held_velocity(self) -> None:
+        """At the first refusal of a hold by its change test: the rest may have been a
+        motion since the hold began, so its zero velocity is known no better than the
+        change seen over the hold's length; the horizontal velocity's variance grows by
+        that, squared (m²/s²)."""
+        self._hold_refused = True
+        w = self._hold_d2 * self._hold_s * self._hold_s
+        up = self._up_f
+        P = self.P
+        for i in range(3):
+            for j in range(3):
+                P[3 + i, 3 + j] += w * ((1.0 if i == j else 0.0) - up[i] * up[j])
 
     def _horizontal_bg2(self) -> float:
         """Variance of the gyro bias's error about one horizontal axis, (rad/s)²: tr P_bg
@@ -1680,6 +1694,7 @@ class ErrorStateFilter:
         """After integrating an input gap too long to integrate: position held where
         it was before the gap, velocity unknown."""
         self.p_n[:] = self._p_prev
+        self._hold_s = -1.0  # (the low pass did not run through the gap)
         P = self.P
         self._excess_P_stale = True
         speed2 = _dot(self.v_n, self.v_n)

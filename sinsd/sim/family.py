@@ -145,9 +145,9 @@ the short runs (the report set then runs in about a quarter of an hour on two co
 DEV_SEEDS: Final = range(0, 200)
 """Seeds to develop on: look at them run by run, tune on them."""
 DEV_WIDE_SEEDS: Final = range(200, 2000)
-"""More seeds to develop on, drawn the same way, for a kind at one rate, of which the
-200 hold a dozen runs (these hold 119 chairs at 100 Hz): a development set as
-:data:`DEV_SEEDS` is, disjoint from it and from the report set."""
+"""More seeds to develop on, drawn the same way: :data:`DEV_SEEDS` hold about a dozen
+runs of a kind at one IMU rate, these nine times as many (119 chairs at 100 Hz). A
+development set as :data:`DEV_SEEDS` is, disjoint from it and from the report set."""
 REPORT_SEEDS: Final = range(10_000, 10_100)
 """Seeds to report on. Never tuned on: no threshold, switch or variant is chosen by
 looking at these runs; they are run once a variant is fixed on :data:`DEV_SEEDS`, and
