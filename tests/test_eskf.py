@@ -1426,3 +1426,29 @@ def test_the_change_test_passes_a_rest(rate_hz):
         assert f.counters.rest_acc_changed < 0.02 * steps
         assert f.counters.zupt > 0.95 * steps
         assert abs(v_err) < 0.01
+
+
+@pytest.mark.parametrize("rate_hz", [100.0, 2000.0])
+def test_a_rest_begun_in_a_brakings_tail_is_no_change(rate_hz):
+    """A rest whose low pass still holds a braking (1 m/s² along x) when it begins: its
+    samples are gravity alone from the start, so the low pass restarted there and the
+    samples' mean agree (noise-free), however far the low pass has yet to fall. The mean
+    reconstructed from the low pass must carry the trapezoid's half sample: without it
+    41 of this rest's 300 steps at 100 Hz were called changed (at 2 kHz the half sample
+    is within the test's noise)."""
+    dt = 1.0 / rate_hz
+    f = ErrorStateFilter(EskfParams(gravity_m_s2=G))
+    f_b = np.array([0.0, 0.0, G])
+    f.initialise(
+        quat.IDENTITY.copy(), f_b, np.array([0.0, 0.0, 1.0]), np.array([0.0, 1.0, 0.0]),
+        np.zeros(3), np.full(3, 1e-6), np.full(3, 0.02**2), dt, 400,
+        50.0, math.radians(60.0), 0.01,
+    )  # fmt: skip
+    for _ in range(round(1.0 * rate_hz)):
+        f.predict(dt, np.zeros(3), f_b + np.array([1.0, 0.0, 0.0]))
+    assert f._a_lp[0] > 0.9  # (what the braking left)
+    changed = 0
+    for _ in range(round(3.0 * rate_hz)):
+        f.predict(dt, np.zeros(3), f_b)
+        changed += f._hold_step(dt)
+    assert changed == 0
